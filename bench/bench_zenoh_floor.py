@@ -30,18 +30,9 @@ import msgpack
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
 
-
-def _cpu_s(pids) -> float:
-    total = 0.0
-    for pid in pids:
-        try:
-            with open(f"/proc/{pid}/stat") as f:
-                x = f.read().rsplit(")", 1)[1].split()
-            total += (int(x[11]) + int(x[12])) / os.sysconf("SC_CLK_TCK")
-        except OSError:
-            pass
-    return total
+from bench_swarm import _cpu_of  # noqa: E402  (CPU seconds of a set of processes, from /proc)
 
 
 def worker(connect: str, prefix: str, index: int, target: str) -> int:
@@ -182,7 +173,7 @@ def main() -> int:
         for i in range(a.processes):
             procs.append(subprocess.Popen(me + ["--worker", ep, prefix, str(i), "ack"], env=env))
         pids = [p.pid for p in procs] + [os.getpid()]
-        res = coordinate(ep, prefix, a.processes, a.cycles, a.relay, payload, cpu_now=lambda: _cpu_s(pids))
+        res = coordinate(ep, prefix, a.processes, a.cycles, a.relay, payload, cpu_now=lambda: _cpu_of(pids))
     finally:
         for p in procs[1:]:
             try:
@@ -202,7 +193,8 @@ def main() -> int:
           f"tick {payload} bytes")
     print(f"  cycle   median {med:.2f} ms   p99 {fig['p99_ms']:.2f} ms   max {fig['max_ms']:.1f} ms")
     print(f"  CPU     {fig['cpu_cores']:.2f} of {fig['cores']} cores busy, {fig['cpu_ms_per_cycle']:.1f} ms "
-          f"of CPU per cycle ({1000 * fig['cpu_ms_per_cycle'] / a.processes:.0f} us per client process: every process's CPU over N)")
+          f"of CPU per cycle ({1000 * fig['cpu_ms_per_cycle'] / a.processes:.0f} us per client process: "
+          f"every process's CPU over N)")
     if a.json:
         print(json.dumps(fig))
     return 0

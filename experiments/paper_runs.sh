@@ -14,6 +14,12 @@ dhn simulate --controller random --days 7 --start 2014-01-01 "${opt[@]}" --out "
 dhn simulate --controller fqi --objective arbitrage --days 80 --start 2014-01-01 "${opt[@]}" --out "$out/arbitrage80"
 dhn simulate --controller fqi --objective peak --days 80 --start 2014-01-01 "${opt[@]}" --out "$out/peak80"
 python experiments/replay_coldest.py "$out/arbitrage80" "${opt[@]}"
+# the learner variants of the README's "what limits the learner" table (8-9 min each)
+for v in "" "--random-days 7" "--tau0 5" "--forecast" "--forecast --random-days 7" "--horizon 144" "--horizon 192" \
+         "--actions 2" "--actions 3" "--price-rank 0.2" "--price-rank 0.25" "--price-rank 0.3"; do
+  # shellcheck disable=SC2086
+  python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" $v --json | tail -1
+done
 for r in default80 tracking7 arbitrage80 peak80; do dhn report "$out/$r"; done
 python experiments/gym_compare.py --days 10 "${opt[@]}"
 python bench/bench_plant.py "${opt[@]}"
@@ -21,6 +27,7 @@ python bench/bench_fqi.py
 python experiments/peak_oracle.py "${opt[@]}"
 python bench/bench_plant.py "${opt[@]}" --generated --gen-days 7 --sizes 1000 10000
 python bench/bench_swarm.py
+python bench/bench_zenoh_floor.py --processes 100 --relay --json
 if [ "$(id -u)" = 0 ] && command -v ip >/dev/null; then   # network namespaces need root
   python bench/bench_multihost.py "${opt[@]}" --buildings 1000 --hosts 4 --agents-per-process 100 \
     --json bench/results/multihost_1000.json --figure docs/figures/multihost_latency.png

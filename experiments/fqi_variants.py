@@ -1,0 +1,231 @@
+"""Screen variants of the arbitrage learner against the same yardsticks as `dhn simulate`.
+
+    python experiments/fqi_variants.py [--data DIR] [--days 80] [--random-days N] [--tau0 T]
+                                       [--forecast] [--horizon H] [--mpc-from RUN_DIR] [--json]
+
+Runs the default controller and one FQI variant on the same plant, days, weather and prices (and
+the perfect-foresight MPC, or takes its daily costs from a finished `dhn simulate --controller fqi
+--objective arbitrage` run with the same start, seed and data via --mpc-from), then prints the
+issue's figures: the 7-day mean M at day 40, the mean M over days 40..79, the saving against the
+default controller and the share of the MPC's saving over days 40..80, comfort, and the mean
+within-day correlation between the CHP power and the heat price (negative: heat is shifted to cheap
+quarters). With no variant option the learner is exactly the one `dhn simulate` runs.
+
+Variants (they change the learner, never the plant or the cost):
+  --random-days N   N days of uniformly random actions first, then the harmonic Boltzmann schedule
+                    restarted (the exploration of FqiPeak);
+  --actions N       N CHP power levels 0..P_max to choose from (default 12; 2 = all or nothing);
+  --tau0 T          the initial Boltzmann temperature relative to the Q spread (default 0.5);
+  --forecast        one more state feature: the forecast mean outdoor temperature over the rest of
+                    the day (the perfect forecast the peak-shaving state also uses);
+  --horizon H       look H quarter-hours ahead (96 < H <= 192) instead of to midnight: each stored
+                    transition also stands for slice t + 96 of a second day priced like the first,
+                    so heat stored in the evening is valued against the night after.
+  --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
+                    of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
+                    for what a price-aware schedule gets on this plant.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from aggregator.controllers import (QUARTERS_PER_DAY, DefaultController, FqiArbitrage, Transitions,  # noqa: E402
+                                    fqi_estimator)
+from aggregator.costs import (arbitrage_lower_bound_eur, metric_m, quarter_cost_eur,  # noqa: E402
+                             thermal_price_eur_mwh)
+from aggregator.exploration import harmonic_temperature  # noqa: E402
+from aggregator.state import ARBITRAGE_FEATURES  # noqa: E402
+from common.progress import Progress  # noqa: E402
+from launch import simulate as sim  # noqa: E402
+from launch.inprocess import run_arm  # noqa: E402
+from launch.summary import day_cost_eur  # noqa: E402
+from plant_sim.plant import Plant  # noqa: E402
+
+
+class VariantFqi(FqiArbitrage):
+    """FqiArbitrage with the variants of the module docstring; with none of them it is FqiArbitrage."""
+
+    def __init__(self, p_max_kw: float, seed: int, random_days: int = 0, tau0: float = 0.5,
+                 forecast: bool = False, horizon: int = QUARTERS_PER_DAY, n_actions: int = 12):
+        super().__init__(p_max_kw, seed, n_actions=n_actions, tau0=tau0)
+        self.random_days = random_days
+        self.forecast = forecast
+        self.horizon = horizon
+        self.outdoor_fc = np.zeros(QUARTERS_PER_DAY)
+        if forecast:
+            self.tuples = Transitions(ARBITRAGE_FEATURES + ("outdoor_rest_of_day_c",))
+
+    def _x(self, quarter: int, x: np.ndarray) -> np.ndarray:
+        if not self.forecast:
+            return x
+        rest = self.outdoor_fc[quarter:] if quarter < QUARTERS_PER_DAY else self.outdoor_fc
+        return np.r_[x, float(np.mean(rest))]
+
+    def fit(self, lam_eur_mwh: np.ndarray, day: int):
+        if self.horizon == QUARTERS_PER_DAY or len(self.tuples) == 0:
+            return super().fit(lam_eur_mwh, day)
+        a = self.tuples.arrays()
+        q = a["x"][:, 0].astype(int)
+        c = quarter_cost_eur(a["power_kw"], lam_eur_mwh[q])
+        x, xn = a["x"].copy(), a["x_next"].copy()
+        xn[:, 0] = x[:, 0] + 1                       # quarter 95 leads to slice 96, not to 0
+        again = q < self.horizon - QUARTERS_PER_DAY  # the same transition on the second day
+        x2, xn2 = a["x"][again].copy(), a["x_next"][again].copy()
+        x2[:, 0] += QUARTERS_PER_DAY
+        xn2[:, 0] = x2[:, 0] + 1
+        X, XN = np.r_[x, x2], np.r_[xn, xn2]
+        kw = dict(self.fit_kwargs, horizon=self.horizon)
+        model = fqi_estimator(self.actions, self.seed, day, **kw)
+        model.fit(X, np.r_[a["u"], a["u"][again]], np.r_[c, c[again]], XN, X[:, 0] >= self.horizon - 1)
+        self.fit_log.append({"day": day, "n": len(X), "fit_s": model.fit_time_s_, "iterations": model.n_iterations_})
+        return model
+
+    def begin_day(self, ctx, x_day) -> None:
+        self.outdoor_fc = np.asarray(ctx.outdoor_c, dtype=float)
+        super().begin_day(ctx, x_day)
+        if self.model is not None and not self.greedy and (self.random_days or self.tau0 != 0.5):
+            self.tau = harmonic_temperature(max(ctx.day - self.random_days, 0), self.tau0) * self.model.q_spread_
+
+    def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
+        if self.day < self.random_days and not self.greedy:
+            return float(self.rng.choice(self.actions))
+        return super().setpoint_kw(quarter, self._x(quarter, x))
+
+    def end_quarter(self, quarter: int, x, u, power_kw: float, x_next) -> None:
+        super().end_quarter(quarter, self._x(quarter, x), u, power_kw, self._x(quarter + 1, x_next))
+
+
+class PriceRankRule(DefaultController):
+    """Full power in the day's cheapest-heat `fraction` of the quarter-hours, zero otherwise."""
+
+    name = "fqi"
+    uses_market = True
+
+    def __init__(self, p_max_kw: float, fraction: float):
+        self.p_max_kw = p_max_kw
+        self.fraction = fraction
+        self.cheap = np.zeros(QUARTERS_PER_DAY, bool)
+
+    def begin_day(self, ctx, x_day) -> None:
+        order = np.argsort(np.asarray(ctx.lam_eur_mwh), kind="stable")
+        self.cheap = np.zeros(QUARTERS_PER_DAY, bool)
+        self.cheap[order[:int(round(self.fraction * QUARTERS_PER_DAY))]] = True
+
+    def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
+        return self.p_max_kw if self.cheap[quarter] else 0.0
+
+
+def _mpc_costs(run_dir: Path, cfg: sim.RunConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The MPC's and the default controller's daily costs recorded in a finished run."""
+    f = run_dir / "summary.json"
+    try:
+        s = json.loads(f.read_text())
+    except (OSError, ValueError) as e:
+        raise sim.InputError(f"{f}: not a readable summary ({e})") from None
+    for key, want in (("start", cfg.start.isoformat()), ("seed", cfg.seed), ("objective", "arbitrage")):
+        if s.get(key) != want:
+            raise sim.InputError(f"{f}: {key} is {s.get(key)!r}, this run needs {want!r}")
+    daily = s.get("daily", [])
+    if len(daily) < cfg.days or any(r.get("mpc_cost_eur") is None for r in daily[:cfg.days]):
+        raise sim.InputError(f"{f}: needs mpc_cost_eur for {cfg.days} days")
+    return (np.array([r["mpc_cost_eur"] for r in daily[:cfg.days]]),
+            np.array([r["baseline_cost_eur"] for r in daily[:cfg.days]]))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=None)
+    ap.add_argument("--days", type=int, default=80)
+    ap.add_argument("--start", type=dt.date.fromisoformat, default=dt.date(2014, 1, 1))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--random-days", type=int, default=0)
+    ap.add_argument("--tau0", type=float, default=0.5)
+    ap.add_argument("--forecast", action="store_true")
+    ap.add_argument("--horizon", type=int, default=QUARTERS_PER_DAY)
+    ap.add_argument("--actions", type=int, default=12, help="CHP power levels 0..P_max the learner picks from")
+    ap.add_argument("--price-rank", type=float, default=None, metavar="F")
+    ap.add_argument("--mpc-from", type=Path, default=None, metavar="RUN_DIR")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    if a.actions < 2:
+        print("fqi_variants: error: --actions must be >= 2", file=sys.stderr)
+        return 2
+    if a.price_rank is not None and not 0.0 < a.price_rank < 1.0:
+        print("fqi_variants: error: --price-rank must be a fraction in (0, 1)", file=sys.stderr)
+        return 2
+    if not QUARTERS_PER_DAY <= a.horizon <= 2 * QUARTERS_PER_DAY:
+        print("fqi_variants: error: --horizon must be within 96..192 quarter-hours", file=sys.stderr)
+        return 2
+    cfg = sim.RunConfig("fqi", "arbitrage", a.days, a.start, Path("."), seed=a.seed, data=a.data)
+    try:
+        inputs, scenario, start_row = sim.prepare(cfg)
+        mpc, mpc_run_default = _mpc_costs(a.mpc_from, cfg) if a.mpc_from else (None, None)
+    except (sim.InputError, ValueError) as e:
+        print(f"fqi_variants: error: {e}", file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    names = ["default"] + ([] if mpc is not None else ["mpc"]) + ["fqi"]
+    nq = a.days * QUARTERS_PER_DAY
+    bar = Progress(nq * len(names), "+".join(names))
+    arms = {}
+    for j, name in enumerate(names):
+        if name == "fqi":
+            plant = Plant(scenario, inputs, start_row, seed=a.seed, dt_s=cfg.plant_dt_s)
+            ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
+                             a.actions) \
+                if a.price_rank is None else PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
+            arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
+        else:
+            arms[name], _ = sim.simulate_arm(name, cfg, scenario, inputs, start_row, bar, j * nq)
+    bar.close()
+    sl = slice(start_row, start_row + nq)
+    lam = thermal_price_eur_mwh(inputs.price_eur_mwh[sl], scenario.chp.gas_eur_mwh, scenario.chp.eta, scenario.chp.phi)
+    days = range(a.days)
+    cost = np.array([day_cost_eur(arms["fqi"], lam, d) for d in days])
+    base = np.array([day_cost_eur(arms["default"], lam, d) for d in days])
+    if mpc is None:
+        mpc = np.array([day_cost_eur(arms["mpc"], lam, d) for d in days])
+    elif np.max(np.abs(mpc_run_default - base)) > 1e-6 * np.max(np.abs(base)):
+        print(f"fqi_variants: warning: the default controller's costs differ from those in {a.mpc_from} (by up to "
+              f"{np.max(np.abs(mpc_run_default - base)):.3g} EUR/day): its MPC ran on other code", file=sys.stderr)
+    q = QUARTERS_PER_DAY
+    lb = np.array([arbitrage_lower_bound_eur(arms["default"].heat_kwh[d * q:(d + 1) * q].sum() / 1000.0,
+                                             lam[d * q:(d + 1) * q], scenario.chp.max_thermal_kw) for d in days])
+    m = np.array([np.nan if v is None else v for v in map(metric_m, cost, base, lb)])
+    late = slice(40, a.days)
+    p = arms["fqi"].chp_kw
+    out = {
+        "price_rank": a.price_rank, "actions": a.actions, "random_days": a.random_days, "tau0": a.tau0, "forecast": a.forecast,
+        "horizon": a.horizon, "seed": a.seed,
+        "days": a.days, "wall_s": round(time.monotonic() - t0, 1),
+        "M_7day_at_day40": float(np.nanmean(m[33:40])) if a.days >= 40 else None,
+        "M_mean_days40_79": float(np.nanmean(m[late])) if a.days > 40 else None,
+        "saving_days40_80": float(1 - cost[late].sum() / base[late].sum()) if a.days > 40 else None,
+        "mpc_saving_days40_80": float(1 - mpc[late].sum() / base[late].sum()) if a.days > 40 else None,
+        "share_of_mpc_saving": float((base[late].sum() - cost[late].sum()) / (base[late].sum() - mpc[late].sum()))
+        if a.days > 40 else None,
+        "comfort_kh_per_building_day": float(arms["fqi"].violation_kh.sum() / a.days / scenario.n_buildings),
+        "default_comfort_kh_per_building_day": float(arms["default"].violation_kh.sum() / a.days
+                                                     / scenario.n_buildings),
+        "corr_power_lambda_days40_79": float(np.mean([np.corrcoef(p[d * q:(d + 1) * q], lam[d * q:(d + 1) * q])[0, 1]
+                                                      for d in range(40, a.days)])) if a.days > 40 else None,
+    }
+    for k, v in out.items():
+        print(f"  {k:38s} {v if not isinstance(v, float) else round(v, 4)}")
+    if a.json:
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
