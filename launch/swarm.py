@@ -115,7 +115,7 @@ class ProcessSet:
                     os.killpg(p.pid, signal.SIGKILL)
                 except (ProcessLookupError, PermissionError):
                     pass
-                p.wait()
+                _wait(p, 10.0)
             else:
                 try:  # forked grandchildren (agent processes) share the group
                     os.killpg(p.pid, signal.SIGKILL)
@@ -285,7 +285,11 @@ def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = Fal
             "agents_per_process": k, "spawn": opt.spawn, "apply": opt.apply, "logs": str(workdir), "auth": zc.mode}
     ok = False
     t_start = time.monotonic()
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # Ctrl-C and SIGTERM only set a flag that the supervision loop turns into KeyboardInterrupt between two
+    # polls: raised asynchronously, it can land inside Popen.poll() while that holds the Popen's wait lock,
+    # and the final wait of stop_all() then blocks on that lock for ever
+    stop = _StopRequest()
+    old_handlers = {sig: signal.signal(sig, stop.set) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         if opt.router is None:
             if _port_in_use(endpoint):
@@ -343,6 +347,7 @@ def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = Fal
         procs = {name: p for name, p, _ in ps.procs}
         info["aggregator_restarts"] = 0
         while True:
+            stop.check()
             rc_plant, rc_agg = procs["plant"].poll(), procs["aggregator"].poll()
             if rc_agg not in (None, 0) and rc_plant is None and info["aggregator_restarts"] < opt.aggregator_restarts:
                 # the aggregator died (crash, kill -9): a new one continues from its journal
@@ -372,7 +377,8 @@ def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = Fal
         agent_rcs = [p.poll() for name, p, _ in ps.procs if name.startswith("agents")]
         ok = True
     finally:
-        signal.signal(signal.SIGTERM, old_term)
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
         ps.stop_all()
         if zc.directory is not None and not opt.keep_logs:   # this run's passwords: useless now, never left behind
             shutil.rmtree(zc.directory, ignore_errors=True)
@@ -406,8 +412,18 @@ def journal_summary(path: Path) -> dict:
     return {"path": str(path), "transitions": int(n), "policies": int(policies), "last_step": last}
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
+class _StopRequest:
+    """A signal handler that records SIGINT/SIGTERM; check() raises KeyboardInterrupt where that is safe."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def set(self, signum, frame) -> None:
+        self.signum = signum
+
+    def check(self) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
 
 
 def swarm(cfg, opt: SwarmOptions, resume: bool = False) -> dict:
