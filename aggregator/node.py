@@ -200,6 +200,11 @@ class AggregatorNode:
             # exactly the buildings the plant saw hosted when it published step k: a newcomer whose token came
             # later joins the market at k+1, whatever the timing of its first bid (no wait, no race)
             no_agent = set(unhosted)
+            # `dead`: tokens this node saw go that the plant still counted as hosted. Once the plant lists a
+            # building as unhosted its view has caught up: forget it, so that a replacement agent the plant sees
+            # before this node does is waited for (otherwise its award is '-' and the plant waits in vain for a
+            # command the deferred agent only sends on the next readings)
+            self.dead -= no_agent
             expect = {i for i in range(self.n) if i not in no_agent and i not in self.dead}
             got = self.bids.get(k, {})
             self.pending = {i for i in expect if i not in got}
