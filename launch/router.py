@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -33,6 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     listen = a.listen or [env_default("LISTEN", DEFAULT_ENDPOINT)]
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # the router forwards every node's traffic: zenoh's own multi-threaded runtime, so that one subscriber slow to
+    # take a large message (BLOCK congestion control) cannot stall the forwarding to every other session
+    os.environ["ZENOH_RUNTIME"] = os.environ.get("DHN_ROUTER_RUNTIME", "()")
     prepare_runtime()
     import zenoh
     stop = threading.Event()
