@@ -41,14 +41,13 @@ sys.path.insert(0, str(REPO))
 
 from aggregator.controllers import (QUARTERS_PER_DAY, DefaultController, FqiArbitrage, Transitions,  # noqa: E402
                                     fqi_estimator)
-from aggregator.costs import (arbitrage_lower_bound_eur, metric_m, quarter_cost_eur,  # noqa: E402
-                             thermal_price_eur_mwh)
+from aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa: E402
 from aggregator.exploration import harmonic_temperature  # noqa: E402
 from aggregator.state import ARBITRAGE_FEATURES  # noqa: E402
 from common.progress import Progress  # noqa: E402
 from launch import simulate as sim  # noqa: E402
 from launch.inprocess import run_arm  # noqa: E402
-from launch.summary import day_cost_eur  # noqa: E402
+from launch.summary import daily_rows  # noqa: E402
 from plant_sim.plant import Plant  # noqa: E402
 
 
@@ -190,23 +189,22 @@ def main() -> int:
     bar.close()
     sl = slice(start_row, start_row + nq)
     lam = thermal_price_eur_mwh(inputs.price_eur_mwh[sl], scenario.chp.gas_eur_mwh, scenario.chp.eta, scenario.chp.phi)
-    days = range(a.days)
-    cost = np.array([day_cost_eur(arms["fqi"], lam, d) for d in days])
-    base = np.array([day_cost_eur(arms["default"], lam, d) for d in days])
+    # the same daily yardsticks as `dhn simulate` (cost, default's cost, the paper's lower bound, M, MPC)
+    rows = daily_rows(arms["fqi"], a.start, a.days, lam, np.asarray(inputs.outdoor_c[sl]), baseline=arms["default"],
+                      mpc=arms.get("mpc"), p_max_kw=scenario.chp.max_thermal_kw)
+    cost, base = (np.array([r[key] for r in rows]) for key in ("cost_eur", "baseline_cost_eur"))
+    m = np.array([np.nan if r["metric_M"] is None else r["metric_M"] for r in rows])
     if mpc is None:
-        mpc = np.array([day_cost_eur(arms["mpc"], lam, d) for d in days])
+        mpc = np.array([r["mpc_cost_eur"] for r in rows])
     elif np.max(np.abs(mpc_run_default - base)) > 1e-6 * np.max(np.abs(base)):
         print(f"fqi_variants: warning: the default controller's costs differ from those in {a.mpc_from} (by up to "
               f"{np.max(np.abs(mpc_run_default - base)):.3g} EUR/day): its MPC ran on other code", file=sys.stderr)
     q = QUARTERS_PER_DAY
-    lb = np.array([arbitrage_lower_bound_eur(arms["default"].heat_kwh[d * q:(d + 1) * q].sum() / 1000.0,
-                                             lam[d * q:(d + 1) * q], scenario.chp.max_thermal_kw) for d in days])
-    m = np.array([np.nan if v is None else v for v in map(metric_m, cost, base, lb)])
     late = slice(40, a.days)
     p = arms["fqi"].chp_kw
     out = {
-        "price_rank": a.price_rank, "actions": a.actions, "random_days": a.random_days, "tau0": a.tau0, "forecast": a.forecast,
-        "horizon": a.horizon, "seed": a.seed,
+        "price_rank": a.price_rank, "actions": a.actions, "random_days": a.random_days, "tau0": a.tau0,
+        "forecast": a.forecast, "horizon": a.horizon, "seed": a.seed,
         "days": a.days, "wall_s": round(time.monotonic() - t0, 1),
         "M_7day_at_day40": float(np.nanmean(m[33:40])) if a.days >= 40 else None,
         "M_mean_days40_79": float(np.nanmean(m[late])) if a.days > 40 else None,
