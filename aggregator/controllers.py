@@ -83,6 +83,17 @@ class RandomController(DefaultController):
         return float(self.rng.uniform(0.0, self.p_max_kw))
 
 
+# The arbitrage learner's daily fit (one source for the controller, `dhn policy fit`, the report and
+# the Gymnasium comparison): the paper's trees (50, n_min 2), by backward induction over the
+# quarter-hours.  FittedQIteration(baseline_leaf=20) is measured in the README ("What limits the
+# learner"): better on the plant on three seeds out of three, worse on bench/bench_fqi.py's held-out
+# days, so not the default.
+ARBITRAGE_FIT_KWARGS = dict(strategy="backward", time_feature=0, horizon=QUARTERS_PER_DAY, n_estimators=50,
+                            min_samples_leaf=2, n_jobs=2)
+# peak shaving: one decision per day, so one regression of the day's peak on (state, action)
+PEAK_FIT_KWARGS = dict(strategy="full", n_iterations=1, n_estimators=50, min_samples_leaf=2)
+
+
 def fqi_estimator(actions: np.ndarray, seed: int, day: int, **kw) -> FittedQIteration:
     return FittedQIteration(actions=actions, random_state=seed * 1000 + day, **kw)
 
@@ -105,8 +116,7 @@ class FqiArbitrage(DefaultController):
             self.fit_kwargs = dict(strategy="full", n_iterations=QUARTERS_PER_DAY, n_estimators=20,
                                    min_samples_leaf=5, n_jobs=2)
         else:
-            self.fit_kwargs = dict(strategy="backward", time_feature=0, horizon=QUARTERS_PER_DAY, n_estimators=50,
-                                   min_samples_leaf=2, n_jobs=2)
+            self.fit_kwargs = dict(ARBITRAGE_FIT_KWARGS)
         self.fit_kwargs.update(fit_kwargs or {})
         self.rng = np.random.default_rng(seed + 11)
         self.tuples = Transitions(ARBITRAGE_FEATURES)
@@ -161,7 +171,7 @@ class FqiPeak(DefaultController):
         self.spread_floor_kw = 0.1 * p_max_kw  # exploration never dies on a flat early Q
         self.seed = seed
         self.tau0 = tau0
-        self.fit_kwargs = dict(strategy="full", n_iterations=1, n_estimators=50, min_samples_leaf=2)
+        self.fit_kwargs = dict(PEAK_FIT_KWARGS)
         self.fit_kwargs.update(fit_kwargs or {})
         self.rng = np.random.default_rng(seed + 13)
         self.tuples = Transitions(PEAK_FEATURES)

@@ -74,6 +74,12 @@ few iterations of Algorithm 1
     slice ``t`` to slice ``t+1``.  ``n_iterations`` is not used;
     ``n_iterations_`` counts the slices swept plus the refinement iterations.
 
+``baseline_leaf`` (both strategies): every global ensemble becomes ``Q = V(x) + A(x, u)``, a
+state-only ensemble with large leaves fitted first and the ``[x, u]`` ensemble fitted on what it
+leaves.  ``V`` changes no argmin; it lets the ``[x, u]`` trees spend their splits on the action
+instead of on an action-independent offset (on the DHN: weather and season move the cost-to-go
+by tens of euro, the action by about one).  The backward sweep's window models stay single.
+
 ``terminal``: when not given and ``time_feature`` is set, transitions starting
 in the last slice (``time == horizon-1``) are terminal (one day = one episode,
 the paper's ``T``-stage return); ``"full"`` needs ``horizon`` for that,
@@ -186,6 +192,17 @@ class _SmallForest:
         return out / len(self.trees_)
 
 
+class _Additive:
+    """``Q(x, u) = V(x) + A(x, u)``: a state-only ensemble plus one on ``[x, u]`` (last column ``u``)."""
+
+    def __init__(self, base, residual):
+        self.base = base
+        self.residual = residual
+
+    def predict(self, Z):
+        return self.base.predict(Z[:, :-1]) + self.residual.predict(Z)
+
+
 class FittedQIteration(BaseEstimator):
     """Fitted Q-iteration with extremely randomized trees (cost minimisation).
 
@@ -224,6 +241,14 @@ class FittedQIteration(BaseEstimator):
     n_refine : int, default=10
         ``"backward"`` only: iterations of Algorithm 1 after the sweep
         (0: the sweep's targets are fitted once and returned).
+    baseline_leaf : int or None, default=None
+        When set, every global ensemble is fitted in two parts: a state-only
+        ensemble ``V(x)`` (leaves of at least ``baseline_leaf`` samples) on
+        the targets, then the ``[x, u]`` ensemble on what ``V`` leaves
+        unexplained; ``Q = V + A``.  ``V`` takes the large action-independent
+        part of the cost-to-go (weather, season), so the splits of ``A`` are
+        spent on what the action changes.  ``None``: one ensemble (Algorithm 1
+        as written).
     tol : float or None, default=None
         Stop the Algorithm-1 iterations (``"full"``, or the refinement of
         ``"backward"``) when the largest change of the targets between two
@@ -259,6 +284,7 @@ class FittedQIteration(BaseEstimator):
         gamma=1.0,
         window=4,
         n_refine=10,
+        baseline_leaf=None,
         tol=None,
     ):
         self.actions = actions
@@ -274,6 +300,7 @@ class FittedQIteration(BaseEstimator):
         self.gamma = gamma
         self.window = window
         self.n_refine = n_refine
+        self.baseline_leaf = baseline_leaf
         self.tol = tol
 
     # ------------------------------------------------------------------ helpers
@@ -292,6 +319,9 @@ class FittedQIteration(BaseEstimator):
             isinstance(self.horizon, bool) or not isinstance(self.horizon, numbers.Integral) or self.horizon < 1
         ):
             raise ValueError(f"horizon must be None or an integer >= 1, got {self.horizon!r}")
+        b = self.baseline_leaf
+        if b is not None and (isinstance(b, bool) or not isinstance(b, numbers.Integral) or b < 1):
+            raise ValueError(f"baseline_leaf must be None or an integer >= 1, got {b!r}")
         if self.tol is not None and not (isinstance(self.tol, numbers.Real) and self.tol >= 0):
             raise ValueError(f"tol must be None or a number >= 0, got {self.tol!r}")
         if self.strategy == "backward" and self.time_feature is None:
@@ -301,8 +331,20 @@ class FittedQIteration(BaseEstimator):
             )
 
     def _fit_forest(self, rs, Z, y):
-        """A fresh ``ExtraTreesRegressor`` on ``(Z, y)``, set up for deterministic prediction."""
+        """A fresh ``ExtraTreesRegressor`` on ``(Z, y)``, set up for deterministic prediction
+        (with ``baseline_leaf``: a state-only one plus one on the residual, see :class:`_Additive`)."""
         n_jobs = self.n_jobs if Z.shape[0] >= _PARALLEL_MIN_SAMPLES else 1
+        base = None
+        if self.baseline_leaf is not None:
+            base = ExtraTreesRegressor(
+                n_estimators=self.n_estimators,
+                min_samples_leaf=self.baseline_leaf,
+                max_features=self.max_features,
+                n_jobs=n_jobs,
+                random_state=rs.randint(_MAX_SEED),
+            ).fit(Z[:, :-1], y)
+            base.set_params(n_jobs=1)
+            y = y - base.predict(Z[:, :-1])
         model = ExtraTreesRegressor(
             n_estimators=self.n_estimators,
             min_samples_leaf=self.min_samples_leaf,
@@ -312,7 +354,7 @@ class FittedQIteration(BaseEstimator):
         ).fit(Z, y)
         # predict single-threaded per row chunk (see _predict): bitwise reproducible
         model.set_params(n_jobs=1)
-        return model
+        return model if base is None else _Additive(base, model)
 
     def _predict(self, model, Z):
         """Deterministic prediction, parallel over row chunks."""
@@ -326,6 +368,8 @@ class FittedQIteration(BaseEstimator):
     def _predict_all_actions(self, model, X, actions):
         m, a = X.shape[0], actions.shape[0]
         Z = np.column_stack([np.repeat(X, a, axis=0), np.tile(actions, m)])
+        if isinstance(model, _Additive):  # V(x) once per state, not once per action
+            return self._predict(model.residual, Z).reshape(m, a) + self._predict(model.base, X)[:, None]
         return self._predict(model, Z).reshape(m, a)
 
     def _iterate(self, rs, Z, C, X_next, boot, y, model, n_iter):

@@ -235,6 +235,7 @@ def run(
     seed=0,
     fit_seeds=(0,),
     n_refine=None,
+    baseline_leaf=20,
     verbose=True,
 ):
     """Fit both strategies on ``n_days`` of synthetic data and compare their greedy policies.
@@ -248,8 +249,9 @@ def run(
     (mean wall s), ``<strategy>_cpu_s`` (process CPU s, both threads);
     ``backward_minus_full_eur_per_day`` and its paired standard error; and,
     if ``year``, ``year_*`` figures for "backward" on 365 days (35,040
-    transitions).  ``load_avg`` is the 1-min load average before/after (the
-    machine is shared: wall times are only meaningful when it is idle).
+    transitions).  ``backward_baseline`` is "backward" with the state-only baseline
+    ``FittedQIteration(baseline_leaf=baseline_leaf)``.  ``load_avg`` is the 1-min load average
+    before/after (the machine is shared: wall times are only meaningful when it is idle).
     """
     log = print if verbose else (lambda *a, **k: None)
     actions = np.linspace(0.0, P_MAX, n_actions)
@@ -276,7 +278,9 @@ def run(
             out[f"{name}_cpu_s"] = float(np.mean(cpu_s))
             out[f"{name}_iterations"] = iters
 
-    for name, strategy, extra in (("backward", "backward", kw), ("backward_sweep_only", "backward", {"n_refine": 0})):
+    variants = (("backward", "backward", kw), ("backward_sweep_only", "backward", {"n_refine": 0}),
+                ("backward_baseline", "backward", {**kw, "baseline_leaf": baseline_leaf}))
+    for name, strategy, extra in variants:
         fits = [_fit(strategy, data, actions, n_jobs=n_jobs, random_state=s, **extra) for s in fit_seeds]
         evaluate(name, [f[0].greedy for f in fits], [f[1] for f in fits], [f[2] for f in fits],
                  fits[0][0].n_iterations_)
@@ -295,9 +299,10 @@ def run(
     evaluate("default", [default_controller])
     evaluate("backup_only", [lambda x: np.zeros(x.shape[0])])
     evaluate("random", [lambda x: np.random.default_rng(1).choice(actions, size=x.shape[0])])
-    d = costs["backward"] - costs["full"]
-    out["backward_minus_full_eur_per_day"] = float(d.mean())
-    out["backward_minus_full_se"] = float(d.std(ddof=1) / np.sqrt(n_test_days)) if n_test_days > 1 else 0.0
+    for name in ("backward", "backward_baseline"):
+        d = costs[name] - costs["full"]
+        out[f"{name}_minus_full_eur_per_day"] = float(d.mean())
+        out[f"{name}_minus_full_se"] = float(d.std(ddof=1) / np.sqrt(n_test_days)) if n_test_days > 1 else 0.0
 
     if year:
         ydata = make_dataset(365, actions, seed=seed + 7)
@@ -318,6 +323,7 @@ def _table(o):
         ("full (Algorithm 1)", "full"),
         ("backward", "backward"),
         ("backward, sweep only", "backward_sweep_only"),
+        ("backward + baseline", "backward_baseline"),
         ("default controller", "default"),
         ("backup only (u = 0)", "backup_only"),
         ("random actions", "random"),
@@ -336,10 +342,11 @@ def _table(o):
         it = o.get(key + "_iterations", "")
         lines.append(f"{name:<24}{f:>13}{c:>12}{it:>7}{o[key + '_cost_eur_per_day']:>10.2f}"
                      f"{o[key + '_comfort_kh_per_day']:>16.3f}")
-    lines.append(
-        f"backward - full = {o['backward_minus_full_eur_per_day']:+.2f} ± {o['backward_minus_full_se']:.2f} "
-        f"EUR/day (paired over held-out days, 1 s.e.)"
-    )
+    for name in ("backward", "backward_baseline"):
+        lines.append(
+            f"{name} - full = {o[name + '_minus_full_eur_per_day']:+.2f} ± {o[name + '_minus_full_se']:.2f} "
+            f"EUR/day (paired over held-out days, 1 s.e.)"
+        )
     if o["full_fit_extrapolated"]:
         lines.append(f"* extrapolated from {o['full_iterations']} iterations (--quick); that policy is a "
                      "truncated-horizon one, not Algorithm 1's")
@@ -364,10 +371,12 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0, help="dataset seed")
     ap.add_argument("--fit-seeds", type=int, default=1, help="number of fit seeds per strategy (0, 1, ...)")
     ap.add_argument("--n-refine", type=int, default=None, help="override FittedQIteration.n_refine")
+    ap.add_argument("--baseline-leaf", type=int, default=20,
+                    help="leaf size of the state-only baseline in the 'backward + baseline' row")
     ap.add_argument("--json", action="store_true", help="also print the result dict as JSON")
     a = ap.parse_args(argv)
     o = run(a.days, a.actions, a.test_days, quick=a.quick, year=not a.no_year, n_jobs=a.n_jobs, seed=a.seed,
-            fit_seeds=tuple(range(a.fit_seeds)), n_refine=a.n_refine)
+            fit_seeds=tuple(range(a.fit_seeds)), n_refine=a.n_refine, baseline_leaf=a.baseline_leaf)
     print()
     print(_table(o))
     if a.json:

@@ -1,7 +1,9 @@
 """Screen variants of the arbitrage learner against the same yardsticks as `dhn simulate`.
 
-    python experiments/fqi_variants.py [--data DIR] [--days 80] [--random-days N] [--tau0 T]
-                                       [--forecast] [--horizon H] [--mpc-from RUN_DIR] [--json]
+    python experiments/fqi_variants.py [--data DIR] [--days 80] [--seed S] [--random-days N] [--tau0 T]
+                                       [--forecast] [--horizon H] [--actions N] [--price-features]
+                                       [--baseline-leaf L] [--leaf N] [--shaping] [--price-rank F]
+                                       [--mpc-from RUN_DIR] [--json]
 
 Runs the default controller and one FQI variant on the same plant, days, weather and prices (and
 the perfect-foresight MPC, or takes its daily costs from a finished `dhn simulate --controller fqi
@@ -21,6 +23,19 @@ Variants (they change the learner, never the plant or the cost):
   --horizon H       look H quarter-hours ahead (96 < H <= 192) instead of to midnight: each stored
                     transition also stands for slice t + 96 of a second day priced like the first,
                     so heat stored in the evening is valued against the night after.
+  --price-features  two more state features, from the coming day's prices the fit already uses: the
+                    quarter's heat price and the share of the day's remaining quarters that are
+                    cheaper (functions of the quarter-hour, but ones a tree splits on once);
+  --baseline-leaf L the estimator's baseline_leaf: a state-only ensemble (leaves >= L) takes the
+                    action-independent part of the cost-to-go, the [x, u] ensemble the rest;
+  --leaf N          min_samples_leaf of the Q ensembles (default 2, the paper's n_min): larger
+                    leaves average more transitions per value, less variance, more bias;
+  --shaping         potential-based cost shaping (Ng, Harada and Russell 1999): every stored cost gets
+                    Phi(x') - Phi(x), Phi(x) = -(mean heat price over the rest of the day) x (heat
+                    stored above 20 C), the stored heat k_a (T_air - 20) + k_e (T_air,6h - 20) with
+                    k_a, k_e fitted daily by least squares on the transitions' energy balance; Phi = 0
+                    at midnight, so Q' = Q - Phi(x) and no argmin changes, but the value of heat put
+                    in now is seen in the same step instead of through hours of regressed bootstrap;
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
@@ -55,9 +70,18 @@ class VariantFqi(FqiArbitrage):
     """FqiArbitrage with the variants of the module docstring; with none of them it is FqiArbitrage."""
 
     def __init__(self, p_max_kw: float, seed: int, random_days: int = 0, tau0: float = 0.5,
-                 forecast: bool = False, horizon: int = QUARTERS_PER_DAY, n_actions: int = 12):
-        super().__init__(p_max_kw, seed, n_actions=n_actions, tau0=tau0)
+                 forecast: bool = False, horizon: int = QUARTERS_PER_DAY, n_actions: int = 12,
+                 price_features: bool = False, baseline_leaf: int | None = None, leaf: int = 2,
+                 shaping: bool = False):
+        fit_kwargs = {"min_samples_leaf": leaf}
+        if baseline_leaf is not None:
+            fit_kwargs["baseline_leaf"] = baseline_leaf
+        super().__init__(p_max_kw, seed, n_actions=n_actions, tau0=tau0, fit_kwargs=fit_kwargs)
         self.random_days = random_days
+        self.price_features = price_features
+        self.shaping = shaping
+        self.storage_kwh_per_k = (0.0, 0.0)
+        self.price_cols = np.zeros((QUARTERS_PER_DAY + 1, 2))
         self.forecast = forecast
         self.horizon = horizon
         self.outdoor_fc = np.zeros(QUARTERS_PER_DAY)
@@ -70,7 +94,64 @@ class VariantFqi(FqiArbitrage):
         rest = self.outdoor_fc[quarter:] if quarter < QUARTERS_PER_DAY else self.outdoor_fc
         return np.r_[x, float(np.mean(rest))]
 
+    @staticmethod
+    def _price_table(lam: np.ndarray) -> np.ndarray:
+        """Per quarter 0..96: (heat price, share of the remaining quarters that are cheaper); row 96 = row 95."""
+        n = len(lam)
+        cheaper = np.array([np.mean(lam[k:] < lam[k]) for k in range(n)])
+        t = np.column_stack([lam, cheaper])
+        return np.r_[t, t[-1:]]
+
+    def _with_prices(self, x: np.ndarray) -> np.ndarray:
+        q = np.clip(np.rint(x[:, 0]).astype(int), 0, QUARTERS_PER_DAY)
+        return np.column_stack([x, self.price_cols[q]])
+
+    def _shaped(self, a: dict, c: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """c + Phi(x') - Phi(x) (Phi(x') = 0 for the transition into midnight), k_a, k_e refitted."""
+        x, xn = a["x"], a["x_next"]
+        energy_kwh = a["power_kw"] * 0.25
+        A = np.column_stack([xn[:, 1] - x[:, 1], xn[:, 5] - x[:, 5], x[:, 1] - x[:, 2], np.ones(len(x))])
+        sol = np.linalg.lstsq(A, energy_kwh, rcond=None)[0]
+        k_a, k_e = max(float(sol[0]), 0.0), max(float(sol[1]), 0.0)
+        self.storage_kwh_per_k = (k_a, k_e)
+        rest = np.r_[np.cumsum(lam[::-1])[::-1] / np.arange(len(lam), 0, -1), 0.0] / 1000.0  # EUR/kWh, 0 at 96
+
+        def phi(z):
+            q = np.clip(np.rint(z[:, 0]).astype(int), 0, QUARTERS_PER_DAY)
+            return -rest[q] * (k_a * (z[:, 1] - 20.0) + k_e * (z[:, 5] - 20.0))
+
+        last = np.rint(x[:, 0]).astype(int) == QUARTERS_PER_DAY - 1
+        return c + np.where(last, 0.0, phi(xn)) - phi(x)
+
     def fit(self, lam_eur_mwh: np.ndarray, day: int):
+        if self.shaping:
+            if self.horizon != QUARTERS_PER_DAY:
+                raise ValueError("--shaping works with the one-day horizon only")
+            self.price_cols = self._price_table(np.asarray(lam_eur_mwh, float))
+            if len(self.tuples) == 0:
+                return None
+            a = self.tuples.arrays()
+            q = a["x"][:, 0].astype(int)
+            c = self._shaped(a, quarter_cost_eur(a["power_kw"], lam_eur_mwh[q]), np.asarray(lam_eur_mwh, float))
+            X, XN = (self._with_prices(a[k]) for k in ("x", "x_next")) if self.price_features else (a["x"],
+                                                                                                      a["x_next"])
+            model = fqi_estimator(self.actions, self.seed, day, **self.fit_kwargs)
+            model.fit(X, a["u"], c, XN, q == QUARTERS_PER_DAY - 1)
+            self.fit_log.append({"day": day, "n": len(c), "fit_s": model.fit_time_s_,
+                                 "iterations": model.n_iterations_, "storage_kwh_per_k": self.storage_kwh_per_k})
+            return model
+        if self.price_features:
+            self.price_cols = self._price_table(np.asarray(lam_eur_mwh, float))
+            if len(self.tuples) == 0:
+                return None
+            a = self.tuples.arrays()
+            q = a["x"][:, 0].astype(int)
+            c = quarter_cost_eur(a["power_kw"], lam_eur_mwh[q])
+            model = fqi_estimator(self.actions, self.seed, day, **self.fit_kwargs)
+            model.fit(self._with_prices(a["x"]), a["u"], c, self._with_prices(a["x_next"]), q == QUARTERS_PER_DAY - 1)
+            self.fit_log.append({"day": day, "n": len(c), "fit_s": model.fit_time_s_,
+                                 "iterations": model.n_iterations_})
+            return model
         if self.horizon == QUARTERS_PER_DAY or len(self.tuples) == 0:
             return super().fit(lam_eur_mwh, day)
         a = self.tuples.arrays()
@@ -91,6 +172,8 @@ class VariantFqi(FqiArbitrage):
 
     def begin_day(self, ctx, x_day) -> None:
         self.outdoor_fc = np.asarray(ctx.outdoor_c, dtype=float)
+        if self.price_features:
+            self.price_cols = self._price_table(np.asarray(ctx.lam_eur_mwh, float))
         super().begin_day(ctx, x_day)
         if self.model is not None and not self.greedy and (self.random_days or self.tau0 != 0.5):
             self.tau = harmonic_temperature(max(ctx.day - self.random_days, 0), self.tau0) * self.model.q_spread_
@@ -98,7 +181,10 @@ class VariantFqi(FqiArbitrage):
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
         if self.day < self.random_days and not self.greedy:
             return float(self.rng.choice(self.actions))
-        return super().setpoint_kw(quarter, self._x(quarter, x))
+        xd = self._x(quarter, x)
+        if self.price_features:
+            xd = self._with_prices(xd[None, :])[0]
+        return super().setpoint_kw(quarter, xd)
 
     def end_quarter(self, quarter: int, x, u, power_kw: float, x_next) -> None:
         super().end_quarter(quarter, self._x(quarter, x), u, power_kw, self._x(quarter + 1, x_next))
@@ -152,12 +238,25 @@ def main() -> int:
     ap.add_argument("--forecast", action="store_true")
     ap.add_argument("--horizon", type=int, default=QUARTERS_PER_DAY)
     ap.add_argument("--actions", type=int, default=12, help="CHP power levels 0..P_max the learner picks from")
+    ap.add_argument("--price-features", action="store_true")
+    ap.add_argument("--baseline-leaf", type=int, default=None, metavar="L")
+    ap.add_argument("--leaf", type=int, default=2, metavar="N")
+    ap.add_argument("--shaping", action="store_true")
     ap.add_argument("--price-rank", type=float, default=None, metavar="F")
     ap.add_argument("--mpc-from", type=Path, default=None, metavar="RUN_DIR")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     if a.actions < 2:
         print("fqi_variants: error: --actions must be >= 2", file=sys.stderr)
+        return 2
+    if (a.price_features or a.shaping) and a.horizon != QUARTERS_PER_DAY:
+        print("fqi_variants: error: --price-features and --shaping work with the one-day horizon only", file=sys.stderr)
+        return 2
+    if a.leaf < 1:
+        print("fqi_variants: error: --leaf must be >= 1", file=sys.stderr)
+        return 2
+    if a.baseline_leaf is not None and a.baseline_leaf < 1:
+        print("fqi_variants: error: --baseline-leaf must be >= 1", file=sys.stderr)
         return 2
     if a.price_rank is not None and not 0.0 < a.price_rank < 1.0:
         print("fqi_variants: error: --price-rank must be a fraction in (0, 1)", file=sys.stderr)
@@ -181,9 +280,10 @@ def main() -> int:
         if name == "fqi":
             plant = Plant(scenario, inputs, start_row, seed=a.seed, dt_s=cfg.plant_dt_s)
             ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
-                             a.actions) \
+                             a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping) \
                 if a.price_rank is None else PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
+            fit_log = getattr(ctl, "fit_log", [])
         else:
             arms[name], _ = sim.simulate_arm(name, cfg, scenario, inputs, start_row, bar, j * nq)
     bar.close()
@@ -205,6 +305,9 @@ def main() -> int:
     out = {
         "price_rank": a.price_rank, "actions": a.actions, "random_days": a.random_days, "tau0": a.tau0,
         "forecast": a.forecast, "horizon": a.horizon, "seed": a.seed,
+        "price_features": a.price_features, "baseline_leaf": a.baseline_leaf, "leaf": a.leaf,
+        "shaping": a.shaping,
+        "storage_kwh_per_k": list(fit_log[-1].get("storage_kwh_per_k", ())) if fit_log else None,
         "days": a.days, "wall_s": round(time.monotonic() - t0, 1),
         "M_7day_at_day40": float(np.nanmean(m[33:40])) if a.days >= 40 else None,
         "M_mean_days40_79": float(np.nanmean(m[late])) if a.days > 40 else None,
@@ -215,6 +318,8 @@ def main() -> int:
         "comfort_kh_per_building_day": float(arms["fqi"].violation_kh.sum() / a.days / scenario.n_buildings),
         "default_comfort_kh_per_building_day": float(arms["default"].violation_kh.sum() / a.days
                                                      / scenario.n_buildings),
+        "fit_s_mean": float(np.mean([f["fit_s"] for f in fit_log])) if fit_log else None,
+        "fit_s_max": float(np.max([f["fit_s"] for f in fit_log])) if fit_log else None,
         "corr_power_lambda_days40_79": float(np.mean([np.corrcoef(p[d * q:(d + 1) * q], lam[d * q:(d + 1) * q])[0, 1]
                                                       for d in range(40, a.days)])) if a.days > 40 else None,
     }

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage
+from aggregator.controllers import ARBITRAGE_FIT_KWARGS, QUARTERS_PER_DAY, DefaultController, FqiArbitrage
 from aggregator.costs import quarter_cost_eur
 from aggregator.exploration import harmonic_temperature
 from aggregator.fqi import FittedQIteration
@@ -30,8 +30,7 @@ from dhn_gym.env import DhnArbitrageEnv
 from launch.inprocess import run_arm
 
 # FqiArbitrage's (non-receding) fit settings
-FIT_KWARGS = dict(strategy="backward", time_feature=0, horizon=QUARTERS_PER_DAY, n_estimators=50,
-                  min_samples_leaf=2, n_jobs=2)
+FIT_KWARGS = ARBITRAGE_FIT_KWARGS
 
 
 class EnvFqiAgent:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aggregator.controllers import QUARTERS_PER_DAY
+from aggregator.controllers import ARBITRAGE_FIT_KWARGS, PEAK_FIT_KWARGS, QUARTERS_PER_DAY
 from aggregator.fqi import FittedQIteration
 from aggregator.state import PEAK_FEATURES
 from launch.simulate import InputError
@@ -44,10 +44,10 @@ def fit_policy(t: dict[str, np.ndarray], strategy: str = "backward", seed: int =
     names = [str(s) for s in t["feature_names"]]
     actions = np.unique(t["u"])
     if tuple(names) == PEAK_FEATURES:
-        model = FittedQIteration(actions=actions, strategy="full", n_iterations=1, random_state=seed)
+        model = FittedQIteration(actions=actions, random_state=seed, **PEAK_FIT_KWARGS)
         return model.fit(t["x"], t["u"], t["c"], t["x_next"], np.ones(len(t["u"]), bool))
     q = t["x"][:, 0].astype(int)
-    kw = dict(strategy=strategy, time_feature=0, horizon=QUARTERS_PER_DAY, n_jobs=2, random_state=seed)
+    kw = dict(ARBITRAGE_FIT_KWARGS, strategy=strategy, random_state=seed)
     if strategy == "full":
         kw["n_iterations"] = QUARTERS_PER_DAY
     model = FittedQIteration(actions=actions, **kw)

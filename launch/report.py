@@ -281,6 +281,7 @@ def load_run(run_dir: Path) -> RunData:
 # ---------------------------------------------------------------------------- policy fits
 def fit_peak_policy(run: RunData, n_grid: int = 41):
     """Greedy daily setpoint of an FQI policy fitted on the run's tuples over a state grid."""
+    from aggregator.controllers import PEAK_FIT_KWARGS
     from aggregator.fqi import FittedQIteration
     t = run.tuples
     x, u, c, xn = (np.asarray(t[k], float) for k in ("x", "u", "c", "x_next"))
@@ -289,8 +290,7 @@ def fit_peak_policy(run: RunData, n_grid: int = 41):
     if x.shape[0] == 0 or x.ndim != 2 or x.shape[1] != 2:
         raise ValueError("tuples.npz holds no usable peak-shaving transitions (need x of shape (n, 2))")
     actions = np.linspace(0.0, run.p_max_kw, 23)
-    model = FittedQIteration(actions=actions, strategy="full", n_iterations=1, n_estimators=50,
-                             min_samples_leaf=2, random_state=int(run.summary.get("seed", 0) or 0))
+    model = FittedQIteration(actions=actions, random_state=int(run.summary.get("seed", 0) or 0), **PEAK_FIT_KWARGS)
     model.fit(x, u, c, xn, np.ones(len(c), bool))
     a_lo, a_hi = min(19.2, x[:, 0].min() - 0.1), max(20.8, x[:, 0].max() + 0.1)
     mid = float(np.mean(x[:, 1]))
@@ -304,6 +304,7 @@ def fit_peak_policy(run: RunData, n_grid: int = 41):
 def fit_arbitrage_policy(run: RunData, day: int, n_air: int = 41):
     """Greedy action of an FQI policy fitted on the run's tuples (costs priced at `day`'s heat price,
     as the controller does each morning) over (quarter-hour, mean air temp), other features at median."""
+    from aggregator.controllers import ARBITRAGE_FIT_KWARGS
     from aggregator.costs import quarter_cost_eur
     from aggregator.fqi import FittedQIteration
     t = run.tuples
@@ -325,9 +326,8 @@ def fit_arbitrage_policy(run: RunData, day: int, n_air: int = 41):
     x, u, c, xn, q = x[ok], u[ok], c[ok], xn[ok], q[ok]
     n_act = len(np.unique(u))
     actions = np.linspace(0.0, run.p_max_kw, 12) if n_act > 12 or n_act < 2 else np.unique(u)
-    model = FittedQIteration(actions=actions, strategy="backward", time_feature=0, horizon=Q_PER_DAY,
-                             n_estimators=50, min_samples_leaf=2, n_jobs=2,
-                             random_state=int(run.summary.get("seed", 0) or 0))
+    model = FittedQIteration(actions=actions, random_state=int(run.summary.get("seed", 0) or 0),
+                             **ARBITRAGE_FIT_KWARGS)
     model.fit(x, u, c, xn, q >= Q_PER_DAY - 1)
     med = np.median(x, axis=0)
     quarters = np.arange(Q_PER_DAY)

@@ -141,6 +141,54 @@ def test_n_jobs_does_not_change_result(strategy):
     np.testing.assert_array_equal(q1, q2)
 
 
+# ------------------------------------------------------------------ baseline
+def _toy_with_weather(n, seed, scale):
+    """The toy MDP plus a 'weather' feature w in [0, 1] that costs scale * w every step, whatever the action."""
+    X, U, C, XN = toy_data(n, seed)
+    w = np.random.default_rng(seed + 100).uniform(0.0, 1.0, n)
+    return np.column_stack([X, w]), U, C + scale * w, np.column_stack([XN, w])
+
+
+def _regret_with_weather(model, w):
+    V = toy_dp()
+    starts = [(0, s) for s in range(S_MAX + 1)] + [(3, 0), (5, 2), (7, 1), (9, 3), (10, 0)]
+    out = []
+    for t0, s0 in starts:
+        s, total = s0, 0.0
+        for t in range(t0, H):
+            u = int(model.greedy(np.array([[t, s, w]], float))[0])
+            s, c = toy_step(t, s, u)
+            total += c
+        out.append(total - V[t0, s0])
+    return out
+
+
+def test_baseline_is_state_only_part_of_q():
+    X, U, C, XN = _toy_with_weather(600, 0, 20.0)
+    m = toy_model("backward", n_estimators=10, baseline_leaf=10).fit(X, U, C, XN)
+    grid = X[:50]
+    q = m.q_values(grid)
+    Z = np.column_stack([np.repeat(grid, 2, axis=0), np.tile([0.0, 1.0], 50)])
+    v = m.estimator_.base.predict(grid)
+    np.testing.assert_allclose(q, v[:, None] + m.estimator_.residual.predict(Z).reshape(50, 2))
+    assert m.estimator_.base.n_features_in_ == X.shape[1]   # V never sees the action
+    np.testing.assert_array_equal(q, toy_model("backward", n_estimators=10, baseline_leaf=10)
+                                  .fit(X, U, C, XN).q_values(grid))
+
+
+def test_baseline_recovers_policy_under_action_independent_noise():
+    # a cost offset that depends on the weather only changes no decision; one ensemble on [x, u]
+    # spends its splits on it, the baseline takes it out first (mean regret over 5 data sets;
+    # measured 2.89 without, 1.71 with)
+    plain, based = [], []
+    for seed in range(5):
+        X, U, C, XN = _toy_with_weather(1500, seed, 20.0)
+        for bl, out in ((None, plain), (10, based)):
+            m = toy_model("backward", baseline_leaf=bl, random_state=seed).fit(X, U, C, XN)
+            out += [r for w in (0.1, 0.5, 0.9) for r in _regret_with_weather(m, w)]
+    assert np.mean(based) < 0.8 * np.mean(plain), (np.mean(based), np.mean(plain))
+
+
 # ------------------------------------------------------------------ Boltzmann
 def test_boltzmann_limits(toy_fits):
     m = toy_fits["full"]
@@ -299,6 +347,8 @@ def test_input_validation():
         toy_model("full", gamma=1.5).fit(X, U, C, XN)
     with pytest.raises(ValueError, match="n_iterations"):
         toy_model("full", n_iterations=0).fit(X, U, C, XN)
+    with pytest.raises(ValueError, match="baseline_leaf"):
+        toy_model("full", baseline_leaf=0).fit(X, U, C, XN)
     with pytest.raises(ValueError, match="time step t to t\\+1"):
         bad = XN.copy()
         bad[0, 0] += 1
