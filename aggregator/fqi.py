@@ -330,31 +330,26 @@ class FittedQIteration(BaseEstimator):
                 'within the episode); use strategy="full" for problems without one'
             )
 
-    def _fit_forest(self, rs, Z, y):
-        """A fresh ``ExtraTreesRegressor`` on ``(Z, y)``, set up for deterministic prediction
-        (with ``baseline_leaf``: a state-only one plus one on the residual, see :class:`_Additive`)."""
-        n_jobs = self.n_jobs if Z.shape[0] >= _PARALLEL_MIN_SAMPLES else 1
-        base = None
-        if self.baseline_leaf is not None:
-            base = ExtraTreesRegressor(
-                n_estimators=self.n_estimators,
-                min_samples_leaf=self.baseline_leaf,
-                max_features=self.max_features,
-                n_jobs=n_jobs,
-                random_state=rs.randint(_MAX_SEED),
-            ).fit(Z[:, :-1], y)
-            base.set_params(n_jobs=1)
-            y = y - base.predict(Z[:, :-1])
+    def _extra_trees(self, rs, Z, y, min_samples_leaf, n_jobs):
         model = ExtraTreesRegressor(
             n_estimators=self.n_estimators,
-            min_samples_leaf=self.min_samples_leaf,
+            min_samples_leaf=min_samples_leaf,
             max_features=self.max_features,
             n_jobs=n_jobs,
             random_state=rs.randint(_MAX_SEED),
         ).fit(Z, y)
         # predict single-threaded per row chunk (see _predict): bitwise reproducible
-        model.set_params(n_jobs=1)
-        return model if base is None else _Additive(base, model)
+        return model.set_params(n_jobs=1)
+
+    def _fit_forest(self, rs, Z, y):
+        """A fresh ``ExtraTreesRegressor`` on ``(Z, y)``, set up for deterministic prediction
+        (with ``baseline_leaf``: a state-only one plus one on the residual, see :class:`_Additive`)."""
+        n_jobs = self.n_jobs if Z.shape[0] >= _PARALLEL_MIN_SAMPLES else 1
+        if self.baseline_leaf is None:
+            return self._extra_trees(rs, Z, y, self.min_samples_leaf, n_jobs)
+        base = self._extra_trees(rs, Z[:, :-1], y, self.baseline_leaf, n_jobs)
+        residual = self._extra_trees(rs, Z, y - base.predict(Z[:, :-1]), self.min_samples_leaf, n_jobs)
+        return _Additive(base, residual)
 
     def _predict(self, model, Z):
         """Deterministic prediction, parallel over row chunks."""
