@@ -84,12 +84,14 @@ class RandomController(DefaultController):
 
 
 # The arbitrage learner's daily fit (one source for the controller, `dhn policy fit`, the report and
-# the Gymnasium comparison): the paper's trees (50, n_min 2), by backward induction over the
-# quarter-hours.  FittedQIteration(baseline_leaf=20) is measured in the README ("What limits the
-# learner"): better on the plant on three seeds out of three, worse on bench/bench_fqi.py's held-out
-# days, so not the default.
+# the Gymnasium comparison): 50 extremely randomized trees by backward induction over the
+# quarter-hours, as Q = V(x) + A(x, u): a state-only baseline ensemble (leaves >= 20) takes the
+# weather's and the season's tens of euro out of the cost-to-go, and the [x, u] trees (leaves >= 10,
+# the paper's n_min is 2) fit what the action changes.  README, "What limits the learner": 44 / 44 /
+# 45 % of the MPC's saving on seeds 0 / 1 / 2 against 22 / 41 / 34 % with the paper's single
+# ensemble of 2-sample leaves.
 ARBITRAGE_FIT_KWARGS = dict(strategy="backward", time_feature=0, horizon=QUARTERS_PER_DAY, n_estimators=50,
-                            min_samples_leaf=2, n_jobs=2)
+                            min_samples_leaf=10, baseline_leaf=20, n_jobs=2)
 # peak shaving: one decision per day, so one regression of the day's peak on (state, action)
 PEAK_FIT_KWARGS = dict(strategy="full", n_iterations=1, n_estimators=50, min_samples_leaf=2)
 

@@ -45,6 +45,7 @@ import numpy as np
 if __package__ in (None, ""):
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from aggregator.controllers import ARBITRAGE_FIT_KWARGS  # noqa: E402
 from aggregator.fqi import FittedQIteration  # noqa: E402
 
 STEPS = 96
@@ -206,11 +207,11 @@ def simulate_days(policy, n_days, seed):
 
 # ---------------------------------------------------------------------- run
 def _fit(strategy, data, actions, n_iterations=96, n_jobs=2, random_state=0, **kw):
-    """Fit one FittedQIteration with the paper's settings; returns (model, wall s, process CPU s)."""
+    """Fit one FittedQIteration (the paper's trees unless ``kw`` says otherwise); returns (model, wall s, CPU s)."""
+    kw = {"min_samples_leaf": 2, **kw}  # the paper's n_min unless given
     m = FittedQIteration(
         actions=actions,
         n_estimators=50,
-        min_samples_leaf=2,
         n_iterations=n_iterations,
         horizon=STEPS,
         time_feature=0,
@@ -235,7 +236,6 @@ def run(
     seed=0,
     fit_seeds=(0,),
     n_refine=None,
-    baseline_leaf=20,
     verbose=True,
 ):
     """Fit both strategies on ``n_days`` of synthetic data and compare their greedy policies.
@@ -249,8 +249,9 @@ def run(
     (mean wall s), ``<strategy>_cpu_s`` (process CPU s, both threads);
     ``backward_minus_full_eur_per_day`` and its paired standard error; and,
     if ``year``, ``year_*`` figures for "backward" on 365 days (35,040
-    transitions).  ``backward_baseline`` is "backward" with the state-only baseline
-    ``FittedQIteration(baseline_leaf=baseline_leaf)``.  ``load_avg`` is the 1-min load average
+    transitions).  "backward" uses the controller's settings (aggregator.controllers.
+    ARBITRAGE_FIT_KWARGS: a state-only baseline, leaves of 10); ``backward_paper_trees`` is
+    "backward" with the paper's single ensemble of 2-sample leaves.  ``load_avg`` is the 1-min load average
     before/after (the machine is shared: wall times are only meaningful when it is idle).
     """
     log = print if verbose else (lambda *a, **k: None)
@@ -278,8 +279,11 @@ def run(
             out[f"{name}_cpu_s"] = float(np.mean(cpu_s))
             out[f"{name}_iterations"] = iters
 
-    variants = (("backward", "backward", kw), ("backward_sweep_only", "backward", {"n_refine": 0}),
-                ("backward_baseline", "backward", {**kw, "baseline_leaf": baseline_leaf}))
+    shipped = {"min_samples_leaf": ARBITRAGE_FIT_KWARGS["min_samples_leaf"],
+               "baseline_leaf": ARBITRAGE_FIT_KWARGS["baseline_leaf"]}
+    variants = (("backward", "backward", {**shipped, **kw}),
+                ("backward_sweep_only", "backward", {**shipped, "n_refine": 0}),
+                ("backward_paper_trees", "backward", kw))
     for name, strategy, extra in variants:
         fits = [_fit(strategy, data, actions, n_jobs=n_jobs, random_state=s, **extra) for s in fit_seeds]
         evaluate(name, [f[0].greedy for f in fits], [f[1] for f in fits], [f[2] for f in fits],
@@ -299,14 +303,14 @@ def run(
     evaluate("default", [default_controller])
     evaluate("backup_only", [lambda x: np.zeros(x.shape[0])])
     evaluate("random", [lambda x: np.random.default_rng(1).choice(actions, size=x.shape[0])])
-    for name in ("backward", "backward_baseline"):
+    for name in ("backward", "backward_paper_trees"):
         d = costs[name] - costs["full"]
         out[f"{name}_minus_full_eur_per_day"] = float(d.mean())
         out[f"{name}_minus_full_se"] = float(d.std(ddof=1) / np.sqrt(n_test_days)) if n_test_days > 1 else 0.0
 
     if year:
         ydata = make_dataset(365, actions, seed=seed + 7)
-        m, wall, cpu = _fit("backward", ydata, actions, n_jobs=n_jobs, random_state=fit_seeds[0], **kw)
+        m, wall, cpu = _fit("backward", ydata, actions, n_jobs=n_jobs, random_state=fit_seeds[0], **{**shipped, **kw})
         out["year_n_transitions"] = int(ydata["x"].shape[0])
         out["year_backward_fit_s"] = wall
         out["year_backward_cpu_s"] = cpu
@@ -323,7 +327,7 @@ def _table(o):
         ("full (Algorithm 1)", "full"),
         ("backward", "backward"),
         ("backward, sweep only", "backward_sweep_only"),
-        ("backward + baseline", "backward_baseline"),
+        ("backward, paper's trees", "backward_paper_trees"),
         ("default controller", "default"),
         ("backup only (u = 0)", "backup_only"),
         ("random actions", "random"),
@@ -342,7 +346,7 @@ def _table(o):
         it = o.get(key + "_iterations", "")
         lines.append(f"{name:<24}{f:>13}{c:>12}{it:>7}{o[key + '_cost_eur_per_day']:>10.2f}"
                      f"{o[key + '_comfort_kh_per_day']:>16.3f}")
-    for name in ("backward", "backward_baseline"):
+    for name in ("backward", "backward_paper_trees"):
         lines.append(
             f"{name} - full = {o[name + '_minus_full_eur_per_day']:+.2f} ± {o[name + '_minus_full_se']:.2f} "
             f"EUR/day (paired over held-out days, 1 s.e.)"
@@ -371,12 +375,10 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0, help="dataset seed")
     ap.add_argument("--fit-seeds", type=int, default=1, help="number of fit seeds per strategy (0, 1, ...)")
     ap.add_argument("--n-refine", type=int, default=None, help="override FittedQIteration.n_refine")
-    ap.add_argument("--baseline-leaf", type=int, default=20,
-                    help="leaf size of the state-only baseline in the 'backward + baseline' row")
     ap.add_argument("--json", action="store_true", help="also print the result dict as JSON")
     a = ap.parse_args(argv)
     o = run(a.days, a.actions, a.test_days, quick=a.quick, year=not a.no_year, n_jobs=a.n_jobs, seed=a.seed,
-            fit_seeds=tuple(range(a.fit_seeds)), n_refine=a.n_refine, baseline_leaf=a.baseline_leaf)
+            fit_seeds=tuple(range(a.fit_seeds)), n_refine=a.n_refine)
     print()
     print(_table(o))
     if a.json:

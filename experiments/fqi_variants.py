@@ -26,10 +26,11 @@ Variants (they change the learner, never the plant or the cost):
   --price-features  two more state features, from the coming day's prices the fit already uses: the
                     quarter's heat price and the share of the day's remaining quarters that are
                     cheaper (functions of the quarter-hour, but ones a tree splits on once);
-  --baseline-leaf L the estimator's baseline_leaf: a state-only ensemble (leaves >= L) takes the
-                    action-independent part of the cost-to-go, the [x, u] ensemble the rest;
-  --leaf N          min_samples_leaf of the Q ensembles (default 2, the paper's n_min): larger
-                    leaves average more transitions per value, less variance, more bias;
+  --baseline-leaf L the estimator's baseline_leaf (shipped: 20): a state-only ensemble (leaves >= L)
+                    takes the action-independent part of the cost-to-go, the [x, u] ensemble the
+                    rest; 0: none, one ensemble on [x, u] (the paper's);
+  --leaf N          min_samples_leaf of the [x, u] ensembles (shipped: 10; the paper's n_min: 2):
+                    larger leaves average more transitions per value, less variance, more bias;
   --shaping         potential-based cost shaping (Ng, Harada and Russell 1999): every stored cost gets
                     Phi(x') - Phi(x), Phi(x) = -(mean heat price over the rest of the day) x (heat
                     stored above 20 C), the stored heat k_a (T_air - 20) + k_e (T_air,6h - 20) with
@@ -71,11 +72,13 @@ class VariantFqi(FqiArbitrage):
 
     def __init__(self, p_max_kw: float, seed: int, random_days: int = 0, tau0: float = 0.5,
                  forecast: bool = False, horizon: int = QUARTERS_PER_DAY, n_actions: int = 12,
-                 price_features: bool = False, baseline_leaf: int | None = None, leaf: int = 2,
+                 price_features: bool = False, baseline_leaf: int | None = None, leaf: int | None = None,
                  shaping: bool = False):
-        fit_kwargs = {"min_samples_leaf": leaf}
+        fit_kwargs = {}
+        if leaf is not None:
+            fit_kwargs["min_samples_leaf"] = leaf
         if baseline_leaf is not None:
-            fit_kwargs["baseline_leaf"] = baseline_leaf
+            fit_kwargs["baseline_leaf"] = baseline_leaf or None
         super().__init__(p_max_kw, seed, n_actions=n_actions, tau0=tau0, fit_kwargs=fit_kwargs)
         self.random_days = random_days
         self.price_features = price_features
@@ -240,7 +243,7 @@ def main() -> int:
     ap.add_argument("--actions", type=int, default=12, help="CHP power levels 0..P_max the learner picks from")
     ap.add_argument("--price-features", action="store_true")
     ap.add_argument("--baseline-leaf", type=int, default=None, metavar="L")
-    ap.add_argument("--leaf", type=int, default=2, metavar="N")
+    ap.add_argument("--leaf", type=int, default=None, metavar="N")
     ap.add_argument("--shaping", action="store_true")
     ap.add_argument("--price-rank", type=float, default=None, metavar="F")
     ap.add_argument("--mpc-from", type=Path, default=None, metavar="RUN_DIR")
@@ -252,11 +255,11 @@ def main() -> int:
     if (a.price_features or a.shaping) and a.horizon != QUARTERS_PER_DAY:
         print("fqi_variants: error: --price-features and --shaping work with the one-day horizon only", file=sys.stderr)
         return 2
-    if a.leaf < 1:
+    if a.leaf is not None and a.leaf < 1:
         print("fqi_variants: error: --leaf must be >= 1", file=sys.stderr)
         return 2
-    if a.baseline_leaf is not None and a.baseline_leaf < 1:
-        print("fqi_variants: error: --baseline-leaf must be >= 1", file=sys.stderr)
+    if a.baseline_leaf is not None and a.baseline_leaf < 0:
+        print("fqi_variants: error: --baseline-leaf must be >= 0", file=sys.stderr)
         return 2
     if a.price_rank is not None and not 0.0 < a.price_rank < 1.0:
         print("fqi_variants: error: --price-rank must be a fraction in (0, 1)", file=sys.stderr)

@@ -14,18 +14,25 @@ dhn simulate --controller random --days 7 --start 2014-01-01 "${opt[@]}" --out "
 dhn simulate --controller fqi --objective arbitrage --days 80 --start 2014-01-01 "${opt[@]}" --out "$out/arbitrage80"
 dhn simulate --controller fqi --objective peak --days 80 --start 2014-01-01 "${opt[@]}" --out "$out/peak80"
 python experiments/replay_coldest.py "$out/arbitrage80" "${opt[@]}"
-# the learner variants of the README's "what limits the learner" tables (8-12 min each)
+# the learner variants of the README's "what limits the learner" tables (8-12 min each); the first
+# ones on the paper's trees (one ensemble, 2-sample leaves), the learner shipped before the baseline
+paper=(--baseline-leaf 0 --leaf 2)
 for v in "" "--random-days 7" "--tau0 5" "--forecast" "--forecast --random-days 7" "--horizon 144" "--horizon 192" \
-         "--actions 2" "--actions 3" "--price-features" "--shaping" "--price-rank 0.2" "--price-rank 0.25" \
-         "--price-rank 0.3" "--baseline-leaf 10" "--baseline-leaf 20" "--baseline-leaf 50" \
-         "--baseline-leaf 20 --price-features" "--baseline-leaf 20 --forecast" \
-         "--baseline-leaf 20 --price-features --shaping"; do
+         "--actions 2" "--actions 3" "--price-features" "--shaping" "--leaf 10" "--baseline-leaf 10" \
+         "--baseline-leaf 20" "--baseline-leaf 50" "--baseline-leaf 20 --price-features" \
+         "--baseline-leaf 20 --forecast" "--baseline-leaf 20 --price-features --shaping"; do
+  # shellcheck disable=SC2086
+  python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" "${paper[@]}" $v --json | tail -1
+done
+for v in "" "--price-rank 0.2" "--price-rank 0.25" "--price-rank 0.3"; do   # shipped learner, price-rank rule
   # shellcheck disable=SC2086
   python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" $v --json | tail -1
 done
 for seed in 1 2; do   # other seeds (other buildings, other exploration): these run their own MPC
-  python experiments/fqi_variants.py "${opt[@]}" --seed $seed --json | tail -1
-  python experiments/fqi_variants.py "${opt[@]}" --seed $seed --baseline-leaf 20 --json | tail -1
+  for v in "${paper[*]}" "${paper[*]} --baseline-leaf 20" "${paper[*]} --leaf 10" ""; do
+    # shellcheck disable=SC2086
+    python experiments/fqi_variants.py "${opt[@]}" --seed $seed $v --json | tail -1
+  done
 done
 for r in default80 tracking7 arbitrage80 peak80; do dhn report "$out/$r"; done
 python experiments/gym_compare.py --days 10 "${opt[@]}"
