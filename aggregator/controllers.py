@@ -136,9 +136,15 @@ class FqiArbitrage(DefaultController):
         q = a["x"][:, 0].astype(int)
         c = quarter_cost_eur(a["power_kw"], lam_eur_mwh[q])
         terminal = np.zeros(len(c), bool) if self.receding else q == QUARTERS_PER_DAY - 1
-        model = fqi_estimator(self.actions, self.seed, day, **self.fit_kwargs)
-        model.fit(a["x"], a["u"], c, a["x_next"], terminal)
-        self.fit_log.append({"day": day, "n": len(c), "fit_s": model.fit_time_s_, "iterations": model.n_iterations_})
+        return self._fit_model(day, a["x"], a["u"], c, a["x_next"], terminal)
+
+    def _fit_model(self, day: int, X, U, C, X_next, terminal, fit_kwargs: dict | None = None,
+                   **log) -> FittedQIteration:
+        """Fit the day's estimator (`fit_kwargs`, default self.fit_kwargs) on these four-tuples; log the fit (+ `log`)."""
+        model = fqi_estimator(self.actions, self.seed, day, **(self.fit_kwargs if fit_kwargs is None else fit_kwargs))
+        model.fit(X, U, C, X_next, terminal)
+        self.fit_log.append({"day": day, "n": len(C), "fit_s": model.fit_time_s_, "iterations": model.n_iterations_,
+                             **log})
         return model
 
     def begin_day(self, ctx: DayContext, x_day: np.ndarray) -> None:

@@ -348,7 +348,7 @@ class FittedQIteration(BaseEstimator):
         if self.baseline_leaf is None:
             return self._extra_trees(rs, Z, y, self.min_samples_leaf, n_jobs)
         base = self._extra_trees(rs, Z[:, :-1], y, self.baseline_leaf, n_jobs)
-        residual = self._extra_trees(rs, Z, y - base.predict(Z[:, :-1]), self.min_samples_leaf, n_jobs)
+        residual = self._extra_trees(rs, Z, y - self._predict(base, Z[:, :-1]), self.min_samples_leaf, n_jobs)
         return _Additive(base, residual)
 
     def _predict(self, model, Z):

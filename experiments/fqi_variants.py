@@ -55,8 +55,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from aggregator.controllers import (QUARTERS_PER_DAY, DefaultController, FqiArbitrage, Transitions,  # noqa: E402
-                                    fqi_estimator)
+from aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage, Transitions  # noqa: E402
 from aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa: E402
 from aggregator.exploration import harmonic_temperature  # noqa: E402
 from aggregator.state import ARBITRAGE_FEATURES  # noqa: E402
@@ -112,8 +111,11 @@ class VariantFqi(FqiArbitrage):
     def _shaped(self, a: dict, c: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """c + Phi(x') - Phi(x) (Phi(x') = 0 for the transition into midnight), k_a, k_e refitted."""
         x, xn = a["x"], a["x_next"]
+        names = self.tuples.feature_names
+        air, out, air6h = (names.index(f) for f in ("mean_air_c", "outdoor_c", "mean_air_ema6h_c"))
         energy_kwh = a["power_kw"] * 0.25
-        A = np.column_stack([xn[:, 1] - x[:, 1], xn[:, 5] - x[:, 5], x[:, 1] - x[:, 2], np.ones(len(x))])
+        A = np.column_stack([xn[:, air] - x[:, air], xn[:, air6h] - x[:, air6h], x[:, air] - x[:, out],
+                             np.ones(len(x))])
         sol = np.linalg.lstsq(A, energy_kwh, rcond=None)[0]
         k_a, k_e = max(float(sol[0]), 0.0), max(float(sol[1]), 0.0)
         self.storage_kwh_per_k = (k_a, k_e)
@@ -121,45 +123,31 @@ class VariantFqi(FqiArbitrage):
 
         def phi(z):
             q = np.clip(np.rint(z[:, 0]).astype(int), 0, QUARTERS_PER_DAY)
-            return -rest[q] * (k_a * (z[:, 1] - 20.0) + k_e * (z[:, 5] - 20.0))
+            return -rest[q] * (k_a * (z[:, air] - 20.0) + k_e * (z[:, air6h] - 20.0))
 
         last = np.rint(x[:, 0]).astype(int) == QUARTERS_PER_DAY - 1
         return c + np.where(last, 0.0, phi(xn)) - phi(x)
 
     def fit(self, lam_eur_mwh: np.ndarray, day: int):
-        if self.shaping:
-            if self.horizon != QUARTERS_PER_DAY:
-                raise ValueError("--shaping works with the one-day horizon only")
-            self.price_cols = self._price_table(np.asarray(lam_eur_mwh, float))
-            if len(self.tuples) == 0:
-                return None
-            a = self.tuples.arrays()
-            q = a["x"][:, 0].astype(int)
-            c = self._shaped(a, quarter_cost_eur(a["power_kw"], lam_eur_mwh[q]), np.asarray(lam_eur_mwh, float))
-            X, XN = (self._with_prices(a[k]) for k in ("x", "x_next")) if self.price_features else (a["x"],
-                                                                                                      a["x_next"])
-            model = fqi_estimator(self.actions, self.seed, day, **self.fit_kwargs)
-            model.fit(X, a["u"], c, XN, q == QUARTERS_PER_DAY - 1)
-            self.fit_log.append({"day": day, "n": len(c), "fit_s": model.fit_time_s_,
-                                 "iterations": model.n_iterations_, "storage_kwh_per_k": self.storage_kwh_per_k})
-            return model
-        if self.price_features:
-            self.price_cols = self._price_table(np.asarray(lam_eur_mwh, float))
-            if len(self.tuples) == 0:
-                return None
-            a = self.tuples.arrays()
-            q = a["x"][:, 0].astype(int)
-            c = quarter_cost_eur(a["power_kw"], lam_eur_mwh[q])
-            model = fqi_estimator(self.actions, self.seed, day, **self.fit_kwargs)
-            model.fit(self._with_prices(a["x"]), a["u"], c, self._with_prices(a["x_next"]), q == QUARTERS_PER_DAY - 1)
-            self.fit_log.append({"day": day, "n": len(c), "fit_s": model.fit_time_s_,
-                                 "iterations": model.n_iterations_})
-            return model
-        if self.horizon == QUARTERS_PER_DAY or len(self.tuples) == 0:
+        plain = not (self.price_features or self.shaping or self.horizon != QUARTERS_PER_DAY)
+        if plain or len(self.tuples) == 0:
             return super().fit(lam_eur_mwh, day)
         a = self.tuples.arrays()
         q = a["x"][:, 0].astype(int)
         c = quarter_cost_eur(a["power_kw"], lam_eur_mwh[q])
+        if self.horizon != QUARTERS_PER_DAY:
+            return self._fit_two_days(a, q, c, day)
+        log = {}
+        if self.shaping:
+            c = self._shaped(a, c, np.asarray(lam_eur_mwh, float))
+            log["storage_kwh_per_k"] = self.storage_kwh_per_k
+        X, XN = a["x"], a["x_next"]
+        if self.price_features:  # price_cols: set by begin_day from the same prices
+            X, XN = self._with_prices(X), self._with_prices(XN)
+        return self._fit_model(day, X, a["u"], c, XN, q == QUARTERS_PER_DAY - 1, **log)
+
+    def _fit_two_days(self, a: dict, q: np.ndarray, c: np.ndarray, day: int):
+        """--horizon: every transition also stands for slice t + 96 of a second day priced like the first."""
         x, xn = a["x"].copy(), a["x_next"].copy()
         xn[:, 0] = x[:, 0] + 1                       # quarter 95 leads to slice 96, not to 0
         again = q < self.horizon - QUARTERS_PER_DAY  # the same transition on the second day
@@ -167,11 +155,8 @@ class VariantFqi(FqiArbitrage):
         x2[:, 0] += QUARTERS_PER_DAY
         xn2[:, 0] = x2[:, 0] + 1
         X, XN = np.r_[x, x2], np.r_[xn, xn2]
-        kw = dict(self.fit_kwargs, horizon=self.horizon)
-        model = fqi_estimator(self.actions, self.seed, day, **kw)
-        model.fit(X, np.r_[a["u"], a["u"][again]], np.r_[c, c[again]], XN, X[:, 0] >= self.horizon - 1)
-        self.fit_log.append({"day": day, "n": len(X), "fit_s": model.fit_time_s_, "iterations": model.n_iterations_})
-        return model
+        return self._fit_model(day, X, np.r_[a["u"], a["u"][again]], np.r_[c, c[again]], XN,
+                               X[:, 0] >= self.horizon - 1, fit_kwargs=dict(self.fit_kwargs, horizon=self.horizon))
 
     def begin_day(self, ctx, x_day) -> None:
         self.outdoor_fc = np.asarray(ctx.outdoor_c, dtype=float)

@@ -29,9 +29,6 @@ from aggregator.fqi import FittedQIteration
 from dhn_gym.env import DhnArbitrageEnv
 from launch.inprocess import run_arm
 
-# FqiArbitrage's (non-receding) fit settings
-FIT_KWARGS = ARBITRAGE_FIT_KWARGS
-
 
 class EnvFqiAgent:
     """Fitted Q-iteration driven by env.step's outputs (one action per quarter-hour, one-day horizon)."""
@@ -40,7 +37,7 @@ class EnvFqiAgent:
         self.actions = np.asarray(actions_kw, dtype=float)
         self.seed = seed
         self.tau0 = tau0
-        self.fit_kwargs = {**FIT_KWARGS, **(fit_kwargs or {})}
+        self.fit_kwargs = {**ARBITRAGE_FIT_KWARGS, **(fit_kwargs or {})}  # FqiArbitrage's fit settings
         self.rng = np.random.default_rng(seed + 11)     # the stream FqiArbitrage uses
         self.x: list[np.ndarray] = []
         self.u: list[float] = []
