@@ -31,6 +31,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 
+ROLES = {"agents": b"agents.node", "plant": b"plant_sim.node", "aggregator": b"aggregator.node",
+         "router": b"launch.router"}
+"""The swarm's processes by role, told apart by their command lines (all carry the run's prefix)."""
+
+
 def _cpu_total() -> float:
     with open("/proc/stat") as f:
         v = [int(x) for x in f.readline().split()[1:]]
@@ -89,6 +94,7 @@ def main() -> int:
     ap.add_argument("--apply", default="award", choices=("award", "agent"))
     ap.add_argument("--spawn", default="fork", choices=("fork", "exec"))
     ap.add_argument("--valve-timing", default="deferred", choices=("deferred", "prompt"))
+    ap.add_argument("--valve-confirm", default="every", choices=("every", "change"))
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON line too")
     a = ap.parse_args()
     from common.bus import Keys, free_tcp_port, open_session, wait_listening
@@ -105,14 +111,21 @@ def main() -> int:
         s = open_session(ep)
         first = threading.Event()
         t_first = []
-        sub = s.declare_subscriber(Keys(prefix).readings, lambda x: (t_first.append(time.monotonic()), first.set())
-                                   if not first.is_set() else None)
+        seen = [0]
+
+        def on_readings(_sample) -> None:
+            seen[0] += 1
+            if not first.is_set():
+                t_first.append(time.monotonic())
+                first.set()
+        sub = s.declare_subscriber(Keys(prefix).readings, on_readings)
         load0 = os.getloadavg()
         t0 = time.monotonic()
         p = subprocess.Popen([sys.executable, "-m", "launch", "swarm", "--router", ep, "--prefix", prefix,
                               "--controller", a.controller, "--days", str(a.days), "--buildings", str(a.buildings),
                               "--agents-per-process", str(a.agents_per_process), "--apply", a.apply,
-                              "--spawn", a.spawn, "--valve-timing", a.valve_timing, "--quiet", "--no-mpc", "--out", str(out / "run")],
+                              "--spawn", a.spawn, "--valve-timing", a.valve_timing,
+                              "--valve-confirm", a.valve_confirm, "--quiet", "--no-mpc", "--out", str(out / "run")],
                              cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         first.wait(300)
         startup = t_first[0] - t0 if t_first else float("nan")
@@ -129,9 +142,13 @@ def main() -> int:
                 pass
         children = [pid for pid in agents if ppid.get(pid) in ppid] or agents
         mem = [_mem_kb(pid) for pid in children[:100]]
-        cpu_all0, cpu_us0, w0 = _cpu_total(), _cpu_of([pid for pid, _ in _procs(marker)]), time.monotonic()
-        time.sleep(5.0)
-        cpu_all1, cpu_us1, w1 = _cpu_total(), _cpu_of([pid for pid, _ in _procs(marker)]), time.monotonic()
+        swarm = _procs(marker)
+        role_pids = {r: [pid for pid, c in swarm if m in c] for r, m in ROLES.items()}
+        cpu_all0, cpu_us0, w0 = _cpu_total(), _cpu_of([pid for pid, _ in swarm]), time.monotonic()
+        role0, cycles0 = {r: _cpu_of(p_) for r, p_ in role_pids.items()}, seen[0]
+        time.sleep(10.0)
+        cpu_all1, cpu_us1, w1 = _cpu_total(), _cpu_of([pid for pid, _ in swarm]), time.monotonic()
+        role1, cycles1 = {r: _cpu_of(p_) for r, p_ in role_pids.items()}, seen[0]
         stdout, stderr = p.communicate(timeout=7200)
         sub.undeclare()
         s.close()
@@ -148,10 +165,11 @@ def main() -> int:
     n_cpu = os.cpu_count() or 1
     us = (cpu_us1 - cpu_us0) / (w1 - w0)
     others = max(0.0, (cpu_all1 - cpu_all0) / (w1 - w0) - us)
+    per_cycle = {r: 1000.0 * (role1[r] - role0[r]) / max(1, cycles1 - cycles0) for r in ROLES}
     fig = {
         "buildings": a.buildings, "agent_processes": summary["agent_processes"],
         "agents_per_process": a.agents_per_process, "apply": a.apply, "valve_timing": sw["valve_timing"],
-        "days": a.days,
+        "valve_confirm": a.valve_confirm, "days": a.days,
         "cycle_ms_median": sw["cycle_ms"]["median"], "cycle_ms_p99": sw["cycle_ms"]["p99"],
         "cycle_ms_max": sw["cycle_ms"]["max"], "cycles": sw["cycle_ms"]["n"],
         "simulated_days_per_wall_hour": sw["simulated_days_per_wall_hour"],
@@ -159,6 +177,7 @@ def main() -> int:
         "agent_rss_mb_max": max(rss) / 1024 if rss else None,
         "agent_pss_mb_median": statistics.median(pss) / 1024 if pss else None,
         "startup_s": startup, "plant_wait_for_agents_s": sw["startup_s"],
+        "cpu_ms_per_cycle": per_cycle,
         "swarm_cpu_cores": us, "other_cpu_cores": others, "cores": n_cpu, "loadavg_before": load0[0],
         "healthy": sw["plant"]["watchdog_valves"] == 0 and sw["aggregator"]["missed_bids"] == 0,
     }
@@ -177,6 +196,8 @@ def main() -> int:
           f"(plant waited {sw['startup_s']:.2f} s for the agents to join)")
     print(f"  CPU during the run    swarm {us:.2f} cores, other processes {others:.2f} cores of {n_cpu} "
           f"(load average before: {load0[0]:.1f})")
+    print("  CPU per cycle         " + ", ".join(f"{r} {v:.1f} ms" for r, v in per_cycle.items())
+          + f" (over {cycles1 - cycles0} cycles)")
     print(f"  lockstep health       watchdog valves {sw['plant']['watchdog_valves']}, missed bids "
           f"{sw['aggregator']['missed_bids']}, valve mismatches {sw['plant']['valve_mismatch']}")
     if a.json:

@@ -24,6 +24,8 @@ EXIT_BAD_INPUT = 2
 Q_PER_DAY = 96
 Q_H = 0.25
 BAND = (19.5, 20.5)
+MARKET_BOUND = 0.99
+"""A cleared priority at or above this counts as the market's upper bound (only must-run bids flow)."""
 DAILY_FLOAT_KEYS = ("heat_mwh", "cost_eur", "peak_kw", "baseline_cost_eur", "baseline_peak_kw",
                     "baseline_comfort_violation_kh", "mpc_cost_eur", "tracking_rmse_kw", "lower_bound_eur",
                     "metric_M", "mean_outdoor_c", "pipe_loss_mwh", "comfort_violation_kh", "min_air_c", "max_air_c")
@@ -188,6 +190,23 @@ class RunData:
         if not ok.any():
             return None
         return float(np.sqrt(np.mean((p[ok] - sp[ok]) ** 2)))
+
+    def tracking_split(self, arm: str) -> dict | None:
+        """The in-band quarters split by the market's state at the quarter's end: cleared priority strictly
+        inside (0, MARKET_BOUND) (every building could still take or shed flow), or at a bound (0: every
+        flexible building already open; >= MARKET_BOUND: only must-run buildings below the band drawing),
+        where a request outside what the bids offer cannot be met. {name: (quarters, RMSE kW)}."""
+        sp, p, m = self.series(arm, "setpoint_kw"), self.series(arm, "chp_kw"), self.series(arm, "mean_air_c")
+        pr = self.series(arm, "priority")
+        if sp is None or p is None or m is None or pr is None:
+            return None
+        ok = np.isfinite(sp) & np.isfinite(p) & np.isfinite(pr) & (m >= BAND[0]) & (m <= BAND[1])
+        free = ok & (pr > 0.0) & (pr < MARKET_BOUND)
+        out = {}
+        for name, sel in (("market inside its range", free), ("market at a bound", ok & ~free)):
+            n = int(sel.sum())
+            out[name] = (n, float(np.sqrt(np.mean((p[sel] - sp[sel]) ** 2))) if n else None)
+        return out
 
     def violation_per_building_day(self, arm: str):
         """Comfort violation, K·h per building per day."""
@@ -392,6 +411,7 @@ def results(run: RunData) -> dict:
     r["violation"] = {a: run.violation_per_building_day(a) for a in run.arms}
     r["tracking_rmse"] = {a: run.tracking_rmse_kw(a) for a in run.arms if run.has_setpoints(a)
                           or (a == main and np.any(np.isfinite(d["tracking_rmse_kw"])))}
+    r["tracking_split"] = {a: run.tracking_split(a) for a in r["tracking_rmse"]}
     r["total_cost"] = {a: (float(np.nansum(c)) if c is not None else None) for a, c in cost.items()}
     r["mean_peak"] = {a: _mean(run.daily_peak_kw(a)) if run.daily_peak_kw(a) is not None else None
                       for a in run.arms}
@@ -449,6 +469,9 @@ def write_markdown(run: RunData, res: dict, figures: list[Path], notes: list[str
     for a, v in res["tracking_rmse"].items():
         L.append(f"| tracking RMSE, {a} (quarters with mean air in band) | {_fmt(v, '.0f', ' kW')} | "
                  "accurate when buildings are on average in the band |")
+        for name, (nq, rmse) in (res.get("tracking_split", {}).get(a) or {}).items():
+            L.append(f"| tracking RMSE, {a}, in-band quarters with the {name} at the quarter's end "
+                     f"({nq} quarters) | {_fmt(rmse, '.1f', ' kW')} | |")
     L += ["", "## Per arm", "", "| arm | total cost [€] | mean daily peak [kW] |", "|---|---|---|"]
     for a in run.arms:
         L.append(f"| {a} | {_fmt(res['total_cost'].get(a), ',.0f')} | {_fmt(res['mean_peak'].get(a), '.0f')} |")

@@ -9,6 +9,7 @@ import shutil
 import struct
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from launch.cli import main as cli_main
@@ -155,3 +156,21 @@ def test_report_with_mpc_arm(runs, tmp_path, capsys):
     check_figures(d, EXPECTED["arb"])
     md = (d / "report.md").read_text()
     assert "no mpc arm" not in md and "comfort violation, mpc" in md
+
+
+def test_tracking_split_separates_quarters_where_the_market_is_at_a_bound(tmp_path):
+    """In-band quarters split by the cleared priority at the quarter's end: inside (0, 0.99) or at a bound."""
+    from launch.report import RunData
+    sp = np.array([500.0, 500.0, 900.0, 50.0, 500.0])
+    p = np.array([501.0, 499.0, 700.0, 250.0, 100.0])
+    air = np.array([20.0, 20.1, 20.4, 19.6, 19.0])     # the last quarter is out of the band: not counted
+    pr = np.array([0.4, 0.7, 0.0, 0.995, 0.5])
+    ts = {f"random__{k}": v for k, v in {"setpoint_kw": sp, "chp_kw": p, "mean_air_c": air, "priority": pr}.items()}
+    run = RunData(run_dir=tmp_path, summary={}, daily={"day": np.zeros(1)}, arms=["random"], ts=ts)
+    split = run.tracking_split("random")
+    n_in, rmse_in = split["market inside its range"]
+    n_b, rmse_b = split["market at a bound"]
+    assert (n_in, n_b) == (2, 2)
+    assert rmse_in == pytest.approx(1.0)
+    assert rmse_b == pytest.approx(200.0)
+    assert run.tracking_split("default") is None
