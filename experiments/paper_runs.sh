@@ -10,6 +10,8 @@ opt=()
 [ -d "$data" ] && opt=(--data "$data")
 mkdir -p "$out"
 dhn simulate --controller default --days 80 --start 2014-01-01 "${opt[@]}" --out "$out/default80"
+python experiments/air_excursions.py "${opt[@]}"
+python experiments/air_excursions.py "${opt[@]}" --plant-dt 10
 dhn simulate --controller random --days 7 --start 2014-01-01 "${opt[@]}" --out "$out/tracking7"
 dhn simulate --controller fqi --objective arbitrage --days 80 --start 2014-01-01 "${opt[@]}" --out "$out/arbitrage80"
 dhn simulate --controller fqi --objective peak --days 80 --start 2014-01-01 "${opt[@]}" --out "$out/peak80"
