@@ -29,7 +29,6 @@ import argparse
 import json
 import math
 import os
-import secrets
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -251,6 +250,7 @@ def client_config(user: str | None = None, password: str | None = None, tls: Tls
 
 def new_password() -> str:
     """A random password (secrets, 192 bits, URL-safe characters: no ':' or newline for the dictionary)."""
+    import secrets   # here, not at the top: it loads OpenSSL (~3.5 MB RSS), which no agent process needs
     return secrets.token_urlsafe(24)
 
 

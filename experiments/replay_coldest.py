@@ -29,11 +29,13 @@ from plant_sim.plant import Plant  # noqa: E402
 from plant_sim.scenario import build_scenario  # noqa: E402
 
 
-class _Greedy(FqiArbitrage):
-    """The mature policy: one fit on all stored transitions, priced at each replayed day, greedy."""
+class MatureGreedy(FqiArbitrage):
+    """The mature policy: one fit on all stored transitions, priced at each replayed day, greedy
+    (`fit_kwargs`: the estimator's settings, default the shipped ones)."""
 
-    def __init__(self, tuples: dict, p_max_kw: float, seed: int, day_row: int, lam_all: np.ndarray):
-        super().__init__(p_max_kw, seed)
+    def __init__(self, tuples: dict, p_max_kw: float, seed: int, day_row: int, lam_all: np.ndarray,
+                 fit_kwargs: dict | None = None):
+        super().__init__(p_max_kw, seed, fit_kwargs=fit_kwargs)
         self.greedy = True
         self.stored = tuples
         self.day_row = day_row
@@ -77,7 +79,7 @@ def main() -> None:
         run_arm(warm, DefaultController(), 1)
         costs = {}
         for name, ctl in (("default", DefaultController()),
-                          ("fqi", _Greedy(tuples, sc.chp.max_thermal_kw, summary["seed"], r, lam_all))):
+                          ("fqi", MatureGreedy(tuples, sc.chp.max_thermal_kw, summary["seed"], r, lam_all))):
             p = copy.deepcopy(warm)
             p.restart_clock(r)
             arm = run_arm(p, ctl, 1)

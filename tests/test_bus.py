@@ -122,10 +122,11 @@ def test_protocol_document_covers_every_key_and_field():
 
 
 def test_agent_process_imports_stay_light():
-    """An agent process imports only zenoh, msgpack, numpy and agents/*, common/* (no scipy, sklearn, numba...)."""
+    """An agent process imports only zenoh, msgpack, numpy and agents/*, common/* (no scipy, sklearn, numba...,
+    nor OpenSSL through hashlib/secrets: ~3.5 MB of RSS in each of 100 processes)."""
     code = ("import sys; import agents.node; "
             "heavy = sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'sklearn', 'numba', 'llvmlite', "
-            "'matplotlib', 'pandas', 'plant_sim', 'aggregator', 'launch', 'joblib'}); print(heavy)")
+            "'matplotlib', 'pandas', 'plant_sim', 'aggregator', 'launch', 'joblib', '_hashlib', '_ssl'}); print(heavy)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
     assert out.stdout.strip() == "[]"
     # the same with -X importtime on the module as the swarm starts it

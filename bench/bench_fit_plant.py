@@ -1,0 +1,114 @@
+"""The shipped fast fit against a straightforward FQI, on the real plant, on held-out days.
+
+    python bench/bench_fit_plant.py RUN_DIR [--days 14] [--data DIR] [--json]
+
+RUN_DIR is a finished `dhn simulate --controller fqi --objective arbitrage` run (80 days: 7,680
+transitions in tuples.npz). Both learners are fitted on exactly those transitions, every morning
+re-priced at the held-out day's prices as the aggregator does, and their greedy policies then run
+closed-loop on the plant (the market, the PI, every building) on the `--days` days that follow the
+run, which neither has seen:
+
+* fast: the shipped settings (aggregator.controllers.ARBITRAGE_FIT_KWARGS: backward induction over the
+  96 quarters, 50 trees with leaves of 10 under a state-only baseline with leaves of 20);
+* full: Algorithm 1 as written, 96 full refits of 50 trees with the paper's n_min = 2.
+
+Each held-out day starts from the same plant state (one day under the default controller before it)
+for the default controller, fast and full. Prints each day's cost, the mean fit times, and the mean
+daily difference fast - full with its paired standard error (negative: the fast fit is cheaper).
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import datetime as dt
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "experiments"))
+
+from aggregator.controllers import QUARTERS_PER_DAY, DefaultController  # noqa: E402
+from aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa: E402
+from launch.inprocess import run_arm  # noqa: E402
+from plant_sim.data import load_inputs  # noqa: E402
+from plant_sim.plant import Plant  # noqa: E402
+from plant_sim.scenario import build_scenario  # noqa: E402
+from replay_coldest import MatureGreedy  # noqa: E402
+
+FULL_FIT_KWARGS = dict(strategy="full", n_iterations=QUARTERS_PER_DAY, horizon=QUARTERS_PER_DAY, time_feature=0,
+                       n_estimators=50, min_samples_leaf=2, baseline_leaf=None, n_jobs=2)
+"""The straightforward FQI of the issue: Algorithm 1, 96 full refits, 50 trees, n_min 2."""
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--days", type=int, default=14, help="held-out days right after the run")
+    ap.add_argument("--data", type=Path, default=None)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    summary = json.loads((a.run_dir / "summary.json").read_text())
+    if summary.get("objective") != "arbitrage" or summary.get("controller") != "fqi":
+        print(f"bench_fit_plant: error: {a.run_dir}/summary.json: not an FQI arbitrage run", file=sys.stderr)
+        return 2
+    tuples = dict(np.load(a.run_dir / "tuples.npz"))
+    inputs = load_inputs(a.data)
+    sc = build_scenario(None, summary["buildings"], None)
+    seed = summary["seed"]
+    first = dt.date.fromisoformat(summary["start"]) + dt.timedelta(days=summary["days"])
+    if inputs.days_available(first) < a.days:
+        print(f"bench_fit_plant: error: --days: the data holds {inputs.days_available(first)} days after the run",
+              file=sys.stderr)
+        return 2
+    lam_all = thermal_price_eur_mwh(inputs.price_eur_mwh, sc.chp.gas_eur_mwh, sc.chp.eta, sc.chp.phi)
+    print(f"{len(tuples['c'])} transitions from {a.run_dir}; held-out days {first} + {a.days}", flush=True)
+    rows, fit_s = [], {"fast": [], "full": []}
+    t0 = time.monotonic()
+    for i in range(a.days):
+        day = first + dt.timedelta(days=i)
+        r = inputs.row_of(day)
+        warm = Plant(sc, inputs, r - QUARTERS_PER_DAY, seed=seed)
+        run_arm(warm, DefaultController(), 1)
+        lam = lam_all[r:r + QUARTERS_PER_DAY]
+        row = {"date": day.isoformat(), "mean_outdoor_c": float(np.mean(inputs.outdoor_c[r:r + QUARTERS_PER_DAY]))}
+        for name, kw in (("default", None), ("fast", {}), ("full", FULL_FIT_KWARGS)):
+            ctl = DefaultController() if kw is None else MatureGreedy(tuples, sc.chp.max_thermal_kw, seed, r, lam_all,
+                                                                       fit_kwargs=kw)
+            p = copy.deepcopy(warm)
+            p.restart_clock(r)
+            arm = run_arm(p, ctl, 1)
+            row[name] = float(np.sum(quarter_cost_eur(arm.chp_kw, lam)))
+            row[name + "_violation_kh"] = float(arm.violation_kh.sum())
+            if kw is not None:
+                fit_s[name].append(ctl.fit_log[-1]["fit_s"])
+        rows.append(row)
+        el = time.monotonic() - t0
+        print(f"{day}  {row['mean_outdoor_c']:5.1f} C  default {row['default']:7.1f}  fast {row['fast']:7.1f}  "
+              f"full {row['full']:7.1f} EUR   fits {fit_s['fast'][-1]:.1f} s / {fit_s['full'][-1]:.1f} s   "
+              f"[{i + 1}/{a.days}, ETA {el / (i + 1) * (a.days - i - 1):.0f} s]", flush=True)
+    d = np.array([x["fast"] - x["full"] for x in rows])
+    tot = {k: sum(x[k] for x in rows) for k in ("default", "fast", "full")}
+    out = {"run_dir": str(a.run_dir), "transitions": int(len(tuples["c"])), "days": rows,
+           "fit_s_mean": {k: float(np.mean(v)) for k, v in fit_s.items()},
+           "cost_eur": tot, "saving_vs_default_pct": {k: 100 * (1 - tot[k] / tot["default"]) for k in ("fast", "full")},
+           "fast_minus_full_eur_per_day": float(d.mean()),
+           "fast_minus_full_se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0}
+    print(f"held-out {a.days} days: default {tot['default']:.0f} EUR, fast {tot['fast']:.0f} EUR "
+          f"({out['saving_vs_default_pct']['fast']:.1f} % saving), full {tot['full']:.0f} EUR "
+          f"({out['saving_vs_default_pct']['full']:.1f} %)")
+    print(f"fit on {out['transitions']} transitions: fast {out['fit_s_mean']['fast']:.1f} s, "
+          f"full {out['fit_s_mean']['full']:.1f} s (mean wall)")
+    print(f"fast - full = {out['fast_minus_full_eur_per_day']:+.2f} ± {out['fast_minus_full_se']:.2f} EUR/day "
+          f"(paired, {a.days} days; negative: the fast fit is cheaper)")
+    if a.json:
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
