@@ -7,11 +7,12 @@ buildings). Weather and prices come from an InputSeries on a 15-minute grid.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from common.physics import COMFORT_MAX_C, COMFORT_MIN_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
+from common.readings import Readings
 from common.substation import open_flow_kg_s
 from plant_sim import kernel
 from plant_sim.buildings import BuildingArrays, infiltration_factor, internal_gains_w, sample_buildings
@@ -203,9 +204,8 @@ class Plant:
     def chp_kw(self) -> float:
         return self.chp_w / 1000.0
 
-    def readings(self) -> "Readings":
+    def readings(self) -> Readings:
         """The sensors at this instant (inputs of the current 15-minute row loaded first)."""
-        from common.readings import Readings
         self.update_inputs(clamp=True)
         return Readings(air_c=self.air_c.copy(), outdoor_c=self.outdoor_c, supply_c=self.measured_supply_c(),
                         return_c=self.measured_return_c(), chp_kw=self.chp_kw,

@@ -5,7 +5,6 @@ import datetime as dt
 import json
 
 import numpy as np
-import pytest
 
 from launch.simulate import RunConfig, simulate
 from launch.summary import DAILY_KEYS
