@@ -40,6 +40,7 @@ for r in default80 tracking7 arbitrage80 peak80; do dhn report "$out/$r"; done
 python experiments/gym_compare.py --days 10 "${opt[@]}"
 python bench/bench_plant.py "${opt[@]}"
 python bench/bench_fqi.py
+python bench/bench_fit_plant.py "$out/arbitrage80" --days 14 "${opt[@]}"
 python experiments/peak_oracle.py "${opt[@]}"
 python bench/bench_plant.py "${opt[@]}" --generated --gen-days 7 --sizes 1000 10000
 python bench/bench_swarm.py
