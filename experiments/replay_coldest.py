@@ -1,12 +1,17 @@
 """Replay the coldest days of a finished arbitrage run with the mature greedy policy (the paper's right column).
 
-Usage: python experiments/replay_coldest.py RUN_DIR [--days 20] [--data DIR]
+Usage: python experiments/replay_coldest.py RUN_DIR [--days 20] [--data DIR] [--settle]
 
 The policy is fitted once on all of the run's transitions (tuples.npz) and applied greedily, with
 every transition's cost re-priced at the replayed day's prices, as the aggregator does each morning.
 Each replayed day starts from a plant warmed up for one day under the default controller, then runs
 once with the default controller and once with the greedy policy from the same state. Prints one
 line per day and the total cost reduction; writes RUN_DIR/replay_coldest.json.
+
+A one-day replay charges nothing for the heat a policy leaves in (or takes out of) the buildings at
+midnight, and a learner whose horizon ends at midnight empties them. `--settle` adds to each arm the
+cost of the next day run by the default controller from the state the arm ended in (the same
+controller after both arms), so the end state is paid for (writes replay_coldest_settle.json).
 """
 from __future__ import annotations
 
@@ -62,6 +67,7 @@ def main() -> None:
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--days", type=int, default=20)
     ap.add_argument("--data", type=Path, default=None)
+    ap.add_argument("--settle", action="store_true", help="add a settling default day after each arm")
     a = ap.parse_args()
     summary = json.loads((a.run_dir / "summary.json").read_text())
     tuples = dict(np.load(a.run_dir / "tuples.npz"))
@@ -84,6 +90,11 @@ def main() -> None:
             p.restart_clock(r)
             arm = run_arm(p, ctl, 1)
             costs[name] = float(np.sum(quarter_cost_eur(arm.chp_kw, lam_all[r:r + QUARTERS_PER_DAY])))
+            if a.settle:
+                p.restart_clock(r + QUARTERS_PER_DAY)
+                nxt = run_arm(p, DefaultController(), 1)
+                costs[name] += float(np.sum(quarter_cost_eur(nxt.chp_kw,
+                                                             lam_all[r + QUARTERS_PER_DAY:r + 2 * QUARTERS_PER_DAY])))
             costs[name + "_violation_kh"] = float(arm.violation_kh.sum())
         rows.append({"day": d, "date": day.isoformat(), "mean_outdoor_c": daily[d]["mean_outdoor_c"], **costs})
         print(f"{day}  {daily[d]['mean_outdoor_c']:5.1f} C  default {costs['default']:7.1f}  fqi {costs['fqi']:7.1f} EUR"
@@ -91,7 +102,8 @@ def main() -> None:
     tot_d = sum(r["default"] for r in rows)
     tot_f = sum(r["fqi"] for r in rows)
     out = {"days": rows, "default_eur": tot_d, "fqi_eur": tot_f, "reduction_pct": 100 * (1 - tot_f / tot_d)}
-    (a.run_dir / "replay_coldest.json").write_text(json.dumps(out, indent=1))
+    out["settle"] = a.settle
+    (a.run_dir / ("replay_coldest_settle.json" if a.settle else "replay_coldest.json")).write_text(json.dumps(out, indent=1))
     print(f"coldest {len(rows)} days: default {tot_d:.0f} EUR, mature greedy FQI {tot_f:.0f} EUR, "
           f"reduction {out['reduction_pct']:.1f} %")
 
