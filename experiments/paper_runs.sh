@@ -16,6 +16,7 @@ dhn simulate --controller random --days 7 --start 2014-01-01 "${opt[@]}" --out "
 dhn simulate --controller fqi --objective arbitrage --days 80 --start 2014-01-01 "${opt[@]}" --out "$out/arbitrage80"
 dhn simulate --controller fqi --objective peak --days 80 --start 2014-01-01 "${opt[@]}" --out "$out/peak80"
 python experiments/replay_coldest.py "$out/arbitrage80" "${opt[@]}"
+python experiments/replay_coldest.py "$out/arbitrage80" "${opt[@]}" --settle
 # the learner variants of the README's "what limits the learner" tables (8-12 min each); the first
 # ones on the paper's trees (one ensemble, 2-sample leaves), the learner shipped before the baseline
 paper=(--baseline-leaf 0 --leaf 2)
@@ -40,7 +41,10 @@ for r in default80 tracking7 arbitrage80 peak80; do dhn report "$out/$r"; done
 python experiments/gym_compare.py --days 10 "${opt[@]}"
 python bench/bench_plant.py "${opt[@]}"
 python bench/bench_fqi.py
-python bench/bench_fit_plant.py "$out/arbitrage80" --days 14 "${opt[@]}"
+python bench/bench_fit_plant.py "$out/arbitrage80" --days 14 "${opt[@]}" --arms default,fast,full,mpc
+python bench/bench_fit_plant.py "$out/arbitrage80" --days 14 "${opt[@]}" --arms default,fast,full,mpc --settle
+python bench/bench_fit_plant.py "$out/arbitrage80" --first-day 40 --days 40 --causal "${opt[@]}" --arms default,fast,mpc
+python bench/bench_fit_plant.py "$out/arbitrage80" --first-day 40 --days 40 --causal --settle "${opt[@]}" --arms default,fast,mpc
 python experiments/peak_oracle.py "${opt[@]}"
 python bench/bench_plant.py "${opt[@]}" --generated --gen-days 7 --sizes 1000 10000
 python bench/bench_swarm.py
