@@ -106,7 +106,6 @@ from sklearn.base import BaseEstimator
 from sklearn.ensemble import ExtraTreesRegressor
 from sklearn.tree import ExtraTreeRegressor
 from sklearn.utils import check_random_state
-from sklearn.utils.parallel import Parallel, delayed
 from sklearn.utils.validation import check_is_fitted
 
 from aggregator.exploration import boltzmann_probabilities, q_spread
@@ -357,7 +356,10 @@ class FittedQIteration(BaseEstimator):
         if n_jobs <= 1 or Z.shape[0] < 4 * _PREDICT_CHUNK:
             return model.predict(Z)
         chunks = np.array_split(np.arange(Z.shape[0]), min(n_jobs * 4, Z.shape[0] // _PREDICT_CHUNK))
-        parts = Parallel(n_jobs=n_jobs, backend="threading")(delayed(model.predict)(Z[idx]) for idx in chunks)
+        # plain threads, not sklearn's Parallel: its per-call wrapper resets the process-wide warning filters
+        # while the forest's own (nested) Parallel in another thread reads them, a race that warned once per chunk
+        with ThreadPoolExecutor(max_workers=n_jobs) as pool:
+            parts = list(pool.map(lambda idx: model.predict(Z[idx]), chunks))
         return np.concatenate(parts)
 
     def _predict_all_actions(self, model, X, actions):

@@ -25,7 +25,6 @@ import datetime as dt
 import json
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -49,8 +48,6 @@ FULL_FIT_KWARGS = dict(strategy="full", n_iterations=QUARTERS_PER_DAY, horizon=Q
 
 
 def main() -> int:
-    # sklearn warns once per chunk when its delayed() runs in a joblib worker thread of a nested predict
-    warnings.filterwarnings("ignore", message=r".*sklearn\.utils\.parallel\.delayed.*")
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--days", type=int, default=14, help="held-out days right after the run")
