@@ -27,7 +27,8 @@ for v in "" "--random-days 7" "--tau0 5" "--forecast" "--forecast --random-days 
   # shellcheck disable=SC2086
   python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" "${paper[@]}" $v --json | tail -1
 done
-for v in "" "--price-rank 0.2" "--price-rank 0.25" "--price-rank 0.3"; do   # shipped learner, price-rank rule
+for v in "" "--tau0 0.1" "--tau0 0.02" "--horizon 144" "--horizon 192" \
+         "--price-rank 0.2" "--price-rank 0.25" "--price-rank 0.3"; do   # shipped learner, price-rank rule
   # shellcheck disable=SC2086
   python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" $v --json | tail -1
 done
