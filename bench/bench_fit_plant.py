@@ -20,7 +20,6 @@ daily difference fast - full with its paired standard error (negative: the fast 
 from __future__ import annotations
 
 import argparse
-import copy
 import datetime as dt
 import json
 import sys
@@ -34,13 +33,11 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "experiments"))
 
 from aggregator.controllers import QUARTERS_PER_DAY, DefaultController  # noqa: E402
-from aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa: E402
+from aggregator.costs import thermal_price_eur_mwh  # noqa: E402
 from aggregator.mpc import MpcController  # noqa: E402
-from launch.inprocess import run_arm  # noqa: E402
 from plant_sim.data import load_inputs  # noqa: E402
-from plant_sim.plant import Plant  # noqa: E402
 from plant_sim.scenario import build_scenario  # noqa: E402
-from replay_coldest import MatureGreedy  # noqa: E402
+from replay_coldest import MatureGreedy, replay_day, warm_plant  # noqa: E402
 
 FULL_FIT_KWARGS = dict(strategy="full", n_iterations=QUARTERS_PER_DAY, horizon=QUARTERS_PER_DAY, time_feature=0,
                        n_estimators=50, min_samples_leaf=2, baseline_leaf=None, n_jobs=2)
@@ -92,30 +89,24 @@ def main() -> int:
     for i in range(a.days):
         day = first + dt.timedelta(days=i)
         r = inputs.row_of(day)
-        warm = Plant(sc, inputs, r - QUARTERS_PER_DAY, seed=seed)
-        run_arm(warm, DefaultController(), 1)
-        lam = lam_all[r:r + QUARTERS_PER_DAY]
+        warm = warm_plant(sc, inputs, r, seed)
         row = {"date": day.isoformat(), "mean_outdoor_c": float(np.mean(inputs.outdoor_c[r:r + QUARTERS_PER_DAY]))}
+        seen = tuples
+        if a.causal:
+            before = tuples["day"] < k0 + i
+            seen = {k: (v[before] if len(v) == len(before) else v) for k, v in tuples.items()}
         for name in arms:
             kw = settings[name]
-            p = copy.deepcopy(warm)
-            p.restart_clock(r)
             if name == "mpc":
-                ctl = MpcController.for_plant(p, inputs)
+                def make(p):
+                    return MpcController.for_plant(p, inputs)
             elif kw is None:
-                ctl = DefaultController()
+                def make(_p):
+                    return DefaultController()
             else:
-                seen = tuples
-                if a.causal:
-                    before = tuples["day"] < k0 + i
-                    seen = {k: (v[before] if len(v) == len(before) else v) for k, v in tuples.items()}
-                ctl = MatureGreedy(seen, sc.chp.max_thermal_kw, seed, r, lam_all, fit_kwargs=kw)
-            arm = run_arm(p, ctl, 1)
-            row[name] = float(np.sum(quarter_cost_eur(arm.chp_kw, lam)))
-            if a.settle:   # the same default day after every arm: what the end state saves or costs
-                p.restart_clock(r + QUARTERS_PER_DAY)
-                nxt = run_arm(p, DefaultController(), 1)
-                row[name] += float(np.sum(quarter_cost_eur(nxt.chp_kw, lam_all[r + QUARTERS_PER_DAY:r + 2 * QUARTERS_PER_DAY])))
+                def make(_p, kw=kw):
+                    return MatureGreedy(seen, sc.chp.max_thermal_kw, seed, r, lam_all, fit_kwargs=kw)
+            row[name], arm, ctl = replay_day(warm, make, r, lam_all, a.settle)
             row[name + "_violation_kh"] = float(arm.violation_kh.sum())
             if kw is not None:
                 fit_s[name].append(ctl.fit_log[-1]["fit_s"])

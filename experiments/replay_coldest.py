@@ -62,6 +62,29 @@ class MatureGreedy(FqiArbitrage):
         return float(self.model.greedy(x[None, :])[0])
 
 
+def warm_plant(sc, inputs, row: int, seed: int) -> Plant:
+    """The plant at `row` after one day under the default controller: every replayed arm's start state."""
+    warm = Plant(sc, inputs, row - QUARTERS_PER_DAY, seed=seed)
+    run_arm(warm, DefaultController(), 1)
+    return warm
+
+
+def replay_day(warm: Plant, make_controller, row: int, lam_all: np.ndarray, settle: bool = False):
+    """One day from a copy of `warm` under `make_controller(plant)`: (cost EUR, the day's ArmResult, the
+    controller). With `settle`, the cost also holds the next day run by the default controller from the
+    state the day ended in, so the heat left in (or taken from) the buildings is paid for."""
+    p = copy.deepcopy(warm)
+    p.restart_clock(row)
+    ctl = make_controller(p)
+    arm = run_arm(p, ctl, 1)
+    cost = float(np.sum(quarter_cost_eur(arm.chp_kw, lam_all[row:row + QUARTERS_PER_DAY])))
+    if settle:
+        p.restart_clock(row + QUARTERS_PER_DAY)
+        nxt = run_arm(p, DefaultController(), 1)
+        cost += float(np.sum(quarter_cost_eur(nxt.chp_kw, lam_all[row + QUARTERS_PER_DAY:row + 2 * QUARTERS_PER_DAY])))
+    return cost, arm, ctl
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("run_dir", type=Path)
@@ -81,20 +104,11 @@ def main() -> None:
     for d in sorted(cold):
         day = start + dt.timedelta(days=d)
         r = inputs.row_of(day)
-        warm = Plant(sc, inputs, r - QUARTERS_PER_DAY, seed=summary["seed"])
-        run_arm(warm, DefaultController(), 1)
+        warm = warm_plant(sc, inputs, r, summary["seed"])
         costs = {}
-        for name, ctl in (("default", DefaultController()),
-                          ("fqi", MatureGreedy(tuples, sc.chp.max_thermal_kw, summary["seed"], r, lam_all))):
-            p = copy.deepcopy(warm)
-            p.restart_clock(r)
-            arm = run_arm(p, ctl, 1)
-            costs[name] = float(np.sum(quarter_cost_eur(arm.chp_kw, lam_all[r:r + QUARTERS_PER_DAY])))
-            if a.settle:
-                p.restart_clock(r + QUARTERS_PER_DAY)
-                nxt = run_arm(p, DefaultController(), 1)
-                costs[name] += float(np.sum(quarter_cost_eur(nxt.chp_kw,
-                                                             lam_all[r + QUARTERS_PER_DAY:r + 2 * QUARTERS_PER_DAY])))
+        for name, make in (("default", lambda _p: DefaultController()),
+                           ("fqi", lambda _p: MatureGreedy(tuples, sc.chp.max_thermal_kw, summary["seed"], r, lam_all))):
+            costs[name], arm, _ = replay_day(warm, make, r, lam_all, a.settle)
             costs[name + "_violation_kh"] = float(arm.violation_kh.sum())
         rows.append({"day": d, "date": day.isoformat(), "mean_outdoor_c": daily[d]["mean_outdoor_c"], **costs})
         print(f"{day}  {daily[d]['mean_outdoor_c']:5.1f} C  default {costs['default']:7.1f}  fqi {costs['fqi']:7.1f} EUR"

@@ -186,7 +186,7 @@ class RunData:
             return None
         n = len(p) if n_quarters is None else min(n_quarters, len(p))
         sp, p, m = sp[:n], p[:n], m[:n]
-        ok = np.isfinite(sp) & np.isfinite(p) & (m >= BAND[0]) & (m <= BAND[1])
+        ok = _tracked_in_band(sp, p, m)
         if not ok.any():
             return None
         return float(np.sqrt(np.mean((p[ok] - sp[ok]) ** 2)))
@@ -200,7 +200,7 @@ class RunData:
         pr = self.series(arm, "priority")
         if sp is None or p is None or m is None or pr is None:
             return None
-        ok = np.isfinite(sp) & np.isfinite(p) & np.isfinite(pr) & (m >= BAND[0]) & (m <= BAND[1])
+        ok = _tracked_in_band(sp, p, m) & np.isfinite(pr)
         free = ok & (pr > 0.0) & (pr < MARKET_BOUND)
         out = {}
         for name, sel in (("market inside its range", free), ("market at a bound", ok & ~free)):
@@ -240,6 +240,11 @@ class RunData:
 
 
 # ---------------------------------------------------------------------------- loading
+def _tracked_in_band(sp, p, m):
+    """Quarters with a setpoint and a power reading whose mean air temperature is inside the band."""
+    return np.isfinite(sp) & np.isfinite(p) & (m >= BAND[0]) & (m <= BAND[1])
+
+
 def load_run(run_dir: Path) -> RunData:
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
