@@ -116,7 +116,8 @@ def main() -> int:
         print(f"{day}  {row['mean_outdoor_c']:5.1f} C  " + "  ".join(f"{k} {row[k]:7.1f}" for k in arms)
               + f" EUR   fits {fits}   [{i + 1}/{a.days}, ETA {el / (i + 1) * (a.days - i - 1):.0f} s]", flush=True)
     tot = {k: sum(x[k] for x in rows) for k in arms}
-    out = {"run_dir": str(a.run_dir), "first_day": k0, "causal": a.causal, "settle": a.settle, "where": where, "transitions": int(len(tuples["c"])), "arms": arms, "days": rows,
+    out = {"run_dir": str(a.run_dir), "first_day": k0, "causal": a.causal, "settle": a.settle, "where": where,
+           "transitions": int(len(tuples["c"])), "arms": arms, "days": rows,
            "fit_s_mean": {k: float(np.mean(v)) for k, v in fit_s.items() if v},
            "cost_eur": tot, "saving_vs_default_pct": {k: 100 * (1 - tot[k] / tot["default"]) for k in arms[1:]}}
     print(f"{a.days} days ({where}): default {tot['default']:.0f} EUR, "
