@@ -100,6 +100,25 @@ def fqi_estimator(actions: np.ndarray, seed: int, day: int, **kw) -> FittedQIter
     return FittedQIteration(actions=actions, random_state=seed * 1000 + day, **kw)
 
 
+def fit_arbitrage_q(actions: np.ndarray, x: np.ndarray, u: np.ndarray, power_kw: np.ndarray, x_next: np.ndarray,
+                    lam_eur_mwh: np.ndarray, random_state: int, known_cost: bool = True,
+                    **fit_kwargs) -> FittedQIteration:
+    """The arbitrage learner's daily fit on stored transitions (quarter-hour in column 0), every cost
+    recomputed as power x the coming day's heat price `lam_eur_mwh` (96,).  `known_cost`: that price
+    is also the estimator's `cost_rate`, so Q = price x M(x, u) + W(x, u) with only the delivered
+    power M and the continuation W regressed (README, "What limits the learner")."""
+    kw = {**ARBITRAGE_FIT_KWARGS, **fit_kwargs}
+    lam = np.asarray(lam_eur_mwh, dtype=float)
+    q = np.rint(np.asarray(x)[:, 0]).astype(int)
+    c = quarter_cost_eur(power_kw, lam[q])
+    measure = None
+    if known_cost:
+        kw["cost_rate"] = quarter_cost_eur(1.0, lam)
+        measure = power_kw
+    model = FittedQIteration(actions=actions, random_state=random_state, **kw)
+    return model.fit(x, u, c, x_next, q == QUARTERS_PER_DAY - 1, cost_measure=measure)
+
+
 class FqiArbitrage(DefaultController):
     """Fitted Q-iteration, one action per quarter-hour, one-day horizon; refitted every day with
     every stored transition's cost recomputed from the coming day's prices."""
@@ -108,11 +127,12 @@ class FqiArbitrage(DefaultController):
     uses_market = True
 
     def __init__(self, p_max_kw: float, seed: int, n_actions: int = 12, tau0: float = 0.5,
-                 fit_kwargs: dict | None = None, receding: bool = False):
+                 fit_kwargs: dict | None = None, receding: bool = False, known_cost: bool = True):
         self.actions = np.linspace(0.0, p_max_kw, n_actions)
         self.seed = seed
         self.tau0 = tau0
         self.receding = receding
+        self.known_cost = known_cost
         if receding:
             # cost over the next 96 quarters from any quarter (crossing midnight, the day's prices wrapped)
             self.fit_kwargs = dict(strategy="full", n_iterations=QUARTERS_PER_DAY, n_estimators=20,
@@ -133,18 +153,25 @@ class FqiArbitrage(DefaultController):
         if len(self.tuples) == 0:
             return None
         a = self.tuples.arrays()
+        if not self.receding:
+            model = fit_arbitrage_q(self.actions, a["x"], a["u"], a["power_kw"], a["x_next"], lam_eur_mwh,
+                                    self.seed * 1000 + day, self.known_cost, **self.fit_kwargs)
+            return self._log_fit(day, model)
         q = a["x"][:, 0].astype(int)
         c = quarter_cost_eur(a["power_kw"], lam_eur_mwh[q])
-        terminal = np.zeros(len(c), bool) if self.receding else q == QUARTERS_PER_DAY - 1
-        return self._fit_model(day, a["x"], a["u"], c, a["x_next"], terminal)
+        return self._fit_model(day, a["x"], a["u"], c, a["x_next"], np.zeros(len(c), bool))
 
     def _fit_model(self, day: int, X, U, C, X_next, terminal, fit_kwargs: dict | None = None,
-                   **log) -> FittedQIteration:
-        """Fit the day's estimator (`fit_kwargs`, default self.fit_kwargs) on these four-tuples; log the fit (+ `log`)."""
+                   cost_measure=None, **log) -> FittedQIteration:
+        """Fit the day's estimator (`fit_kwargs`, default self.fit_kwargs) on these four-tuples; log the fit (+ `log`).
+        `cost_measure`: the power behind C, when the estimator has a `cost_rate` (C = rate x power)."""
         model = fqi_estimator(self.actions, self.seed, day, **(self.fit_kwargs if fit_kwargs is None else fit_kwargs))
-        model.fit(X, U, C, X_next, terminal)
-        self.fit_log.append({"day": day, "n": len(C), "fit_s": model.fit_time_s_, "iterations": model.n_iterations_,
-                             **log})
+        model.fit(X, U, C, X_next, terminal, cost_measure=cost_measure)
+        return self._log_fit(day, model, **log)
+
+    def _log_fit(self, day: int, model: FittedQIteration, **log) -> FittedQIteration:
+        self.fit_log.append({"day": day, "n": model.n_samples_, "fit_s": model.fit_time_s_,
+                             "iterations": model.n_iterations_, **log})
         return model
 
     def begin_day(self, ctx: DayContext, x_day: np.ndarray) -> None:

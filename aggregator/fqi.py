@@ -80,6 +80,15 @@ leaves.  ``V`` changes no argmin; it lets the ``[x, u]`` trees spend their split
 instead of on an action-independent offset (on the DHN: weather and season move the cost-to-go
 by tens of euro, the action by about one).  The backward sweep's window models stay single.
 
+``cost_rate`` (both strategies): when the cost holds a known rate times a measured quantity,
+``c = cost_rate[t] * m + rest`` (on the DHN: the quarter's heat price times the delivered power,
+and no rest), pass the rates per time step and ``fit(..., cost_measure=m)``.  Then
+``Q(x, u) = r(x) M(x, u) + W(x, u)``: ``M`` regresses the measured quantity on ``[x, u]`` once (it
+does not depend on the prices), and the Q-iterations regress only ``W = rest + gamma min_u' Q(x', u')``.  The price of the
+current step then enters every action's value exactly, instead of through tree leaves that pool
+steps with other prices; this is the "cost function is known, only the dynamics are learned" of the
+issue, applied inside the regression as well as to the stored costs.
+
 ``terminal``: when not given and ``time_feature`` is set, transitions starting
 in the last slice (``time == horizon-1``) are terminal (one day = one episode,
 the paper's ``T``-stage return); ``"full"`` needs ``horizon`` for that,
@@ -248,6 +257,11 @@ class FittedQIteration(BaseEstimator):
         part of the cost-to-go (weather, season), so the splits of ``A`` are
         spent on what the action changes.  ``None``: one ensemble (Algorithm 1
         as written).
+    cost_rate : array-like of shape (horizon,) or None, default=None
+        Known cost per unit of ``cost_measure`` at each time step (column
+        ``time_feature`` of ``X``); ``fit`` then needs ``cost_measure``, and
+        ``C - cost_rate[t] * cost_measure`` is the part of the cost left to the
+        trees.  See the module docstring.
     tol : float or None, default=None
         Stop the Algorithm-1 iterations (``"full"``, or the refinement of
         ``"backward"``) when the largest change of the targets between two
@@ -256,7 +270,9 @@ class FittedQIteration(BaseEstimator):
     Attributes
     ----------
     actions_ : ndarray (n_actions,)
-    estimator_ : ExtraTreesRegressor -- the final Q model, on ``[x, u]``
+    estimator_ : ExtraTreesRegressor -- the final Q model, on ``[x, u]`` (with
+        ``cost_rate``: the continuation ``W``)
+    measure_estimator_ : the model ``M(x, u)`` of the measured quantity (``cost_rate`` set), else None
     targets_ : ndarray (n,) -- the regression targets ``estimator_`` was fitted on
     n_iterations_ : int -- Q-iterations done (``"full"``); slices swept plus
         refinement iterations (``"backward"``)
@@ -284,6 +300,7 @@ class FittedQIteration(BaseEstimator):
         window=4,
         n_refine=10,
         baseline_leaf=None,
+        cost_rate=None,
         tol=None,
     ):
         self.actions = actions
@@ -300,6 +317,7 @@ class FittedQIteration(BaseEstimator):
         self.window = window
         self.n_refine = n_refine
         self.baseline_leaf = baseline_leaf
+        self.cost_rate = cost_rate
         self.tol = tol
 
     # ------------------------------------------------------------------ helpers
@@ -323,6 +341,8 @@ class FittedQIteration(BaseEstimator):
             raise ValueError(f"baseline_leaf must be None or an integer >= 1, got {b!r}")
         if self.tol is not None and not (isinstance(self.tol, numbers.Real) and self.tol >= 0):
             raise ValueError(f"tol must be None or a number >= 0, got {self.tol!r}")
+        if self.cost_rate is not None and self.time_feature is None:
+            raise ValueError("cost_rate needs time_feature (the column of X holding the time step it is indexed by)")
         if self.strategy == "backward" and self.time_feature is None:
             raise ValueError(
                 'strategy="backward" needs time_feature (the column of X holding the time step '
@@ -369,14 +389,16 @@ class FittedQIteration(BaseEstimator):
             return self._predict(model.residual, Z).reshape(m, a) + self._predict(model.base, X)[:, None]
         return self._predict(model, Z).reshape(m, a)
 
-    def _iterate(self, rs, Z, C, X_next, boot, y, model, n_iter):
-        """Algorithm 1 iterations from ``model`` (fitted on targets ``y``); returns (model, y, done)."""
+    def _iterate(self, rs, Z, C, X_next, boot, y, model, n_iter, known_next=0.0):
+        """Algorithm 1 iterations from ``model`` (fitted on targets ``y``); returns (model, y, done).
+        ``known_next``: the known cost part ``r(x') M(x', u')`` of the successors (rows of ``boot``)."""
         Xb = X_next[boot]
         done = 0
         for _ in range(n_iter):
             y_new = C.copy()
             if Xb.shape[0]:
-                y_new[boot] += self.gamma * self._predict_all_actions(model, Xb, self.actions_).min(axis=1)
+                q_next = self._predict_all_actions(model, Xb, self.actions_) + known_next
+                y_new[boot] += self.gamma * q_next.min(axis=1)
             change = float(np.max(np.abs(y_new - y)))
             y = y_new
             model = self._fit_forest(rs, Z, y)
@@ -386,7 +408,14 @@ class FittedQIteration(BaseEstimator):
         return model, y, done
 
     # ---------------------------------------------------------------------- fit
-    def fit(self, X, U, C, X_next, terminal=None):
+    def _rates(self, X):
+        """The known cost rate ``cost_rate[t]`` of each row of ``X``."""
+        t = np.rint(X[:, self.time_feature]).astype(np.int64)
+        if np.any(t < 0) or np.any(t >= self.cost_rate_.size):
+            raise ValueError(f"time_feature values must lie in 0..{self.cost_rate_.size - 1} to look up cost_rate")
+        return self.cost_rate_[t]
+
+    def fit(self, X, U, C, X_next, terminal=None, cost_measure=None):
         """Fit Q from four-tuples ``(X, U, C, X_next)``.
 
         Parameters
@@ -396,6 +425,8 @@ class FittedQIteration(BaseEstimator):
         terminal : (n,) bool or None -- the transition ends the episode (its
             target is ``C``, no bootstrap).  See the module docstring for the
             default.
+        cost_measure : (n,) or None -- the measured quantity whose known rate
+            is ``cost_rate`` (required with ``cost_rate``, ignored without).
 
         Returns
         -------
@@ -452,19 +483,39 @@ class FittedQIteration(BaseEstimator):
         rs = check_random_state(self.random_state)
         Z = np.column_stack([X, U])
         boot = ~terminal
+        self.measure_estimator_ = None
+        known_next, C_fit = 0.0, C
+        if self.cost_rate is not None:
+            self.cost_rate_ = np.asarray(self.cost_rate, dtype=float).ravel()
+            _check_finite("cost_rate", self.cost_rate_)
+            if cost_measure is None:
+                raise ValueError("cost_rate is set: fit needs cost_measure (the quantity the rate prices)")
+            m = _as_1d("cost_measure", cost_measure)
+            if m.shape[0] != n:
+                raise ValueError(f"length mismatch: X has {n} rows but cost_measure has {m.shape[0]}")
+            _check_finite("cost_measure", m)
+            # Q = r(x) M(x, u) + W(x, u): M fitted once; the iterations regress only W (on the rest of the cost)
+            self.measure_estimator_ = self._fit_forest(rs, Z, m)
+            Xb = X_next[boot]
+            known_next = np.zeros((0, actions.size))
+            if Xb.shape[0]:
+                known_next = self._rates(Xb)[:, None] * self._predict_all_actions(self.measure_estimator_, Xb,
+                                                                                   actions)
+            C_fit = C - self._rates(X) * m
 
         if self.strategy == "full":
             # Q_0 = 0: the first targets are the costs
-            model = self._fit_forest(rs, Z, C)
-            model, y, done = self._iterate(rs, Z, C, X_next, boot, C.copy(), model, self.n_iterations - 1)
+            model = self._fit_forest(rs, Z, C_fit)
+            model, y, done = self._iterate(rs, Z, C_fit, X_next, boot, C_fit.copy(), model, self.n_iterations - 1,
+                                           known_next)
             done += 1
         else:
-            y, swept = self._backward_sweep(rs, X, Z, C, X_next, boot)
+            y, swept = self._backward_sweep(rs, X, Z, C_fit, X_next, boot, known_next)
             model = self._fit_forest(rs, Z, y)
-            model, y, done = self._iterate(rs, Z, C, X_next, boot, y, model, self.n_refine)
+            model, y, done = self._iterate(rs, Z, C_fit, X_next, boot, y, model, self.n_refine, known_next)
             done += swept
         self.estimator_ = model
-        self.targets_ = y
+        self.targets_ = y + (C - C_fit)
         self.n_iterations_ = int(done)
 
         # typical Q spread across actions on (a sample of) the training states
@@ -475,8 +526,9 @@ class FittedQIteration(BaseEstimator):
         self.fit_time_s_ = _time.perf_counter() - t0
         return self
 
-    def _backward_sweep(self, rs, X, Z, C, X_next, boot):
-        """Phase 1 of ``"backward"``: targets by backward induction over time slices."""
+    def _backward_sweep(self, rs, X, Z, C, X_next, boot, known_next=0.0):
+        """Phase 1 of ``"backward"``: targets by backward induction over time slices (``known_next``: as in
+        :meth:`_iterate`, rows of ``boot``)."""
         tf = self.time_feature
         tcol = X[:, tf]
         t_int = np.rint(tcol)
@@ -505,6 +557,8 @@ class FittedQIteration(BaseEstimator):
                 )
 
         y = C.copy()
+        # row of each boot sample in known_next
+        krow = np.cumsum(boot) - 1
         order = np.argsort(t_int, kind="stable")
         start = np.searchsorted(t_int[order], np.arange(horizon + 1), side="left")  # slice t: start[t]:start[t+1]
         present = np.zeros(horizon, dtype=bool)
@@ -533,6 +587,8 @@ class FittedQIteration(BaseEstimator):
                         self.n_estimators, self.min_samples_leaf, self.max_features, rs.randint(_MAX_SEED), pool
                     ).fit(Z[win], y[win] - offsets[t_int[win]])
                     q_next = self._predict_all_actions(model, X_next[upd], self.actions_)
+                    if not np.isscalar(known_next):
+                        q_next = q_next + known_next[krow[upd]]
                     s_next = np.rint(X_next[upd, tf]).astype(np.int64)
                     off_next = np.where(present[s_next], offsets[s_next], offsets[later[0]])
                     y[upd] = C[upd] + self.gamma * (q_next.min(axis=1) + off_next)
@@ -556,7 +612,10 @@ class FittedQIteration(BaseEstimator):
         X = self._check_X(X)
         if X.shape[0] == 0:
             return np.zeros((0, self.actions_.size))
-        return self._predict_all_actions(self.estimator_, X, self.actions_)
+        q = self._predict_all_actions(self.estimator_, X, self.actions_)
+        if getattr(self, "measure_estimator_", None) is not None:
+            q = q + self._rates(X)[:, None] * self._predict_all_actions(self.measure_estimator_, X, self.actions_)
+        return q
 
     def greedy(self, X):
         """``argmin_u Q(x, u)`` for each row of ``X`` (ties: lowest action index)."""

@@ -8,8 +8,9 @@ re-priced at the held-out day's prices as the aggregator does, and their greedy 
 closed-loop on the plant (the market, the PI, every building) on the `--days` days that follow the
 run, which neither has seen:
 
-* fast: the shipped settings (aggregator.controllers.ARBITRAGE_FIT_KWARGS: backward induction over the
-  96 quarters, 50 trees with leaves of 10 under a state-only baseline with leaves of 20);
+* fast: the shipped fit (aggregator.controllers.fit_arbitrage_q: backward induction over the
+  96 quarters, 50 trees with leaves of 10 under a state-only baseline with leaves of 20, the heat
+  price as the known cost rate);
 * full: Algorithm 1 as written, 96 full refits of 50 trees with the paper's n_min = 2.
 
 Each held-out day starts from the same plant state (one day under the default controller before it)
@@ -104,8 +105,8 @@ def main() -> int:
                 def make(_p):
                     return DefaultController()
             else:
-                def make(_p, kw=kw):
-                    return MatureGreedy(seen, sc.chp.max_thermal_kw, seed, r, lam_all, fit_kwargs=kw)
+                def make(_p, kw=kw, known=name == "fast"):
+                    return MatureGreedy(seen, sc.chp.max_thermal_kw, seed, r, lam_all, fit_kwargs=kw, known_cost=known)
             row[name], arm, ctl = replay_day(warm, make, r, lam_all, a.settle)
             row[name + "_violation_kh"] = float(arm.violation_kh.sum())
             if kw is not None:

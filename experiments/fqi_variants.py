@@ -72,13 +72,13 @@ class VariantFqi(FqiArbitrage):
     def __init__(self, p_max_kw: float, seed: int, random_days: int = 0, tau0: float = 0.5,
                  forecast: bool = False, horizon: int = QUARTERS_PER_DAY, n_actions: int = 12,
                  price_features: bool = False, baseline_leaf: int | None = None, leaf: int | None = None,
-                 shaping: bool = False):
+                 shaping: bool = False, hold: int = 1, known_cost: bool = False):
         fit_kwargs = {}
         if leaf is not None:
             fit_kwargs["min_samples_leaf"] = leaf
         if baseline_leaf is not None:
             fit_kwargs["baseline_leaf"] = baseline_leaf or None
-        super().__init__(p_max_kw, seed, n_actions=n_actions, tau0=tau0, fit_kwargs=fit_kwargs)
+        super().__init__(p_max_kw, seed, n_actions=n_actions, tau0=tau0, fit_kwargs=fit_kwargs, known_cost=known_cost)
         self.random_days = random_days
         self.price_features = price_features
         self.shaping = shaping
@@ -86,6 +86,8 @@ class VariantFqi(FqiArbitrage):
         self.price_cols = np.zeros((QUARTERS_PER_DAY + 1, 2))
         self.forecast = forecast
         self.horizon = horizon
+        self.hold = hold
+        self.hold_left, self.held_kw = 0, 0.0
         self.outdoor_fc = np.zeros(QUARTERS_PER_DAY)
         if forecast:
             self.tuples = Transitions(ARBITRAGE_FEATURES + ("outdoor_rest_of_day_c",))
@@ -136,7 +138,7 @@ class VariantFqi(FqiArbitrage):
         q = a["x"][:, 0].astype(int)
         c = quarter_cost_eur(a["power_kw"], lam_eur_mwh[q])
         if self.horizon != QUARTERS_PER_DAY:
-            return self._fit_two_days(a, q, c, day)
+            return self._fit_two_days(a, q, c, day, np.asarray(lam_eur_mwh, float))
         log = {}
         if self.shaping:
             c = self._shaped(a, c, np.asarray(lam_eur_mwh, float))
@@ -146,7 +148,7 @@ class VariantFqi(FqiArbitrage):
             X, XN = self._with_prices(X), self._with_prices(XN)
         return self._fit_model(day, X, a["u"], c, XN, q == QUARTERS_PER_DAY - 1, **log)
 
-    def _fit_two_days(self, a: dict, q: np.ndarray, c: np.ndarray, day: int):
+    def _fit_two_days(self, a: dict, q: np.ndarray, c: np.ndarray, day: int, lam: np.ndarray):
         """--horizon: every transition also stands for slice t + 96 of a second day priced like the first."""
         x, xn = a["x"].copy(), a["x_next"].copy()
         xn[:, 0] = x[:, 0] + 1                       # quarter 95 leads to slice 96, not to 0
@@ -155,24 +157,36 @@ class VariantFqi(FqiArbitrage):
         x2[:, 0] += QUARTERS_PER_DAY
         xn2[:, 0] = x2[:, 0] + 1
         X, XN = np.r_[x, x2], np.r_[xn, xn2]
+        kw, measure = dict(self.fit_kwargs, horizon=self.horizon), None
+        if self.known_cost:  # the second day's quarters priced like the first's
+            kw["cost_rate"] = quarter_cost_eur(1.0, np.r_[lam, lam][:self.horizon])
+            measure = np.r_[a["power_kw"], a["power_kw"][again]]
         return self._fit_model(day, X, np.r_[a["u"], a["u"][again]], np.r_[c, c[again]], XN,
-                               X[:, 0] >= self.horizon - 1, fit_kwargs=dict(self.fit_kwargs, horizon=self.horizon))
+                               X[:, 0] >= self.horizon - 1, fit_kwargs=kw, cost_measure=measure)
 
     def begin_day(self, ctx, x_day) -> None:
         self.outdoor_fc = np.asarray(ctx.outdoor_c, dtype=float)
         if self.price_features:
             self.price_cols = self._price_table(np.asarray(ctx.lam_eur_mwh, float))
         super().begin_day(ctx, x_day)
+        self.hold_left = 0
         if self.model is not None and not self.greedy and (self.random_days or self.tau0 != 0.5):
             self.tau = harmonic_temperature(max(ctx.day - self.random_days, 0), self.tau0) * self.model.q_spread_
 
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
         if self.day < self.random_days and not self.greedy:
             return float(self.rng.choice(self.actions))
+        if self.hold_left > 0 and not self.greedy:
+            self.hold_left -= 1
+            return self.held_kw
         xd = self._x(quarter, x)
         if self.price_features:
             xd = self._with_prices(xd[None, :])[0]
-        return super().setpoint_kw(quarter, xd)
+        u = super().setpoint_kw(quarter, xd)
+        if self.hold > 1 and not self.greedy and self.model is not None \
+                and u != float(self.model.greedy(xd[None, :])[0]):
+            self.held_kw, self.hold_left = u, self.hold - 1  # an exploring action is kept for `hold` quarters
+        return u
 
     def end_quarter(self, quarter: int, x, u, power_kw: float, x_next) -> None:
         super().end_quarter(quarter, self._x(quarter, x), u, power_kw, self._x(quarter + 1, x_next))
@@ -230,6 +244,8 @@ def main() -> int:
     ap.add_argument("--baseline-leaf", type=int, default=None, metavar="L")
     ap.add_argument("--leaf", type=int, default=None, metavar="N")
     ap.add_argument("--shaping", action="store_true")
+    ap.add_argument("--hold", type=int, default=1, metavar="H")
+    ap.add_argument("--known-cost", action="store_true")
     ap.add_argument("--price-rank", type=float, default=None, metavar="F")
     ap.add_argument("--mpc-from", type=Path, default=None, metavar="RUN_DIR")
     ap.add_argument("--json", action="store_true")
@@ -237,8 +253,14 @@ def main() -> int:
     if a.actions < 2:
         print("fqi_variants: error: --actions must be >= 2", file=sys.stderr)
         return 2
+    if a.known_cost and (a.price_features or a.shaping):
+        print("fqi_variants: error: --known-cost does not combine with --price-features or --shaping", file=sys.stderr)
+        return 2
     if (a.price_features or a.shaping) and a.horizon != QUARTERS_PER_DAY:
         print("fqi_variants: error: --price-features and --shaping work with the one-day horizon only", file=sys.stderr)
+        return 2
+    if a.hold < 1:
+        print("fqi_variants: error: --hold must be >= 1", file=sys.stderr)
         return 2
     if a.leaf is not None and a.leaf < 1:
         print("fqi_variants: error: --leaf must be >= 1", file=sys.stderr)
@@ -268,7 +290,8 @@ def main() -> int:
         if name == "fqi":
             plant = Plant(scenario, inputs, start_row, seed=a.seed, dt_s=cfg.plant_dt_s)
             ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
-                             a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping) \
+                             a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping, a.hold,
+                             a.known_cost) \
                 if a.price_rank is None else PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
@@ -294,7 +317,7 @@ def main() -> int:
         "price_rank": a.price_rank, "actions": a.actions, "random_days": a.random_days, "tau0": a.tau0,
         "forecast": a.forecast, "horizon": a.horizon, "seed": a.seed,
         "price_features": a.price_features, "baseline_leaf": a.baseline_leaf, "leaf": a.leaf,
-        "shaping": a.shaping,
+        "shaping": a.shaping, "hold": a.hold, "known_cost": a.known_cost,
         "storage_kwh_per_k": list(fit_log[-1].get("storage_kwh_per_k", ())) if fit_log else None,
         "days": a.days, "wall_s": round(time.monotonic() - t0, 1),
         "M_7day_at_day40": float(np.nanmean(m[33:40])) if a.days >= 40 else None,

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aggregator.controllers import ARBITRAGE_FIT_KWARGS, QUARTERS_PER_DAY, DefaultController, FqiArbitrage
+from aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage, fit_arbitrage_q
 from aggregator.costs import quarter_cost_eur
 from aggregator.exploration import harmonic_temperature
 from aggregator.fqi import FittedQIteration
@@ -37,7 +37,7 @@ class EnvFqiAgent:
         self.actions = np.asarray(actions_kw, dtype=float)
         self.seed = seed
         self.tau0 = tau0
-        self.fit_kwargs = {**ARBITRAGE_FIT_KWARGS, **(fit_kwargs or {})}  # FqiArbitrage's fit settings
+        self.fit_kwargs = dict(fit_kwargs or {})  # on top of FqiArbitrage's fit (fit_arbitrage_q)
         self.rng = np.random.default_rng(seed + 11)     # the stream FqiArbitrage uses
         self.x: list[np.ndarray] = []
         self.u: list[float] = []
@@ -53,12 +53,9 @@ class EnvFqiAgent:
         self.lam = np.asarray(lam_eur_mwh, dtype=float)
         self.model = None
         if self.u:
-            X, X1 = np.array(self.x), np.array(self.x_next)
-            q = X[:, 0].astype(int)
-            c = quarter_cost_eur(np.array(self.power_kw), self.lam[q])
-            model = FittedQIteration(actions=self.actions, random_state=self.seed * 1000 + day, **self.fit_kwargs)
-            model.fit(X, np.array(self.u), c, X1, q == QUARTERS_PER_DAY - 1)
-            self.fit_log.append({"day": day, "n": len(c), "fit_s": model.fit_time_s_})
+            model = fit_arbitrage_q(self.actions, np.array(self.x), np.array(self.u), np.array(self.power_kw),
+                                    np.array(self.x_next), self.lam, self.seed * 1000 + day, **self.fit_kwargs)
+            self.fit_log.append({"day": day, "n": model.n_samples_, "fit_s": model.fit_time_s_})
             self.model = model
             self.tau = harmonic_temperature(day, self.tau0) * model.q_spread_
 

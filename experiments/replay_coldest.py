@@ -39,8 +39,8 @@ class MatureGreedy(FqiArbitrage):
     (`fit_kwargs`: the estimator's settings, default the shipped ones)."""
 
     def __init__(self, tuples: dict, p_max_kw: float, seed: int, day_row: int, lam_all: np.ndarray,
-                 fit_kwargs: dict | None = None):
-        super().__init__(p_max_kw, seed, fit_kwargs=fit_kwargs)
+                 fit_kwargs: dict | None = None, known_cost: bool = True):
+        super().__init__(p_max_kw, seed, fit_kwargs=fit_kwargs, known_cost=known_cost)
         self.greedy = True
         self.stored = tuples
         self.day_row = day_row

@@ -328,8 +328,7 @@ def fit_peak_policy(run: RunData, n_grid: int = 41):
 def fit_arbitrage_policy(run: RunData, day: int, n_air: int = 41):
     """Greedy action of an FQI policy fitted on the run's tuples (costs priced at `day`'s heat price,
     as the controller does each morning) over (quarter-hour, mean air temp), other features at median."""
-    from aggregator.controllers import ARBITRAGE_FIT_KWARGS
-    from aggregator.costs import quarter_cost_eur
+    from aggregator.controllers import ARBITRAGE_FIT_KWARGS, fit_arbitrage_q
     from aggregator.fqi import FittedQIteration
     t = run.tuples
     x, u, xn = (np.asarray(t[k], float) for k in ("x", "u", "x_next"))
@@ -342,17 +341,18 @@ def fit_arbitrage_policy(run: RunData, day: int, n_air: int = 41):
     lam_day = None
     if lam is not None and len(lam) >= (day + 1) * Q_PER_DAY:
         lam_day = lam[day * Q_PER_DAY:(day + 1) * Q_PER_DAY]
-    if lam_day is not None and "power_kw" in t:
-        c = quarter_cost_eur(np.asarray(t["power_kw"], float), lam_day[np.clip(q, 0, Q_PER_DAY - 1)])
-    else:
-        c = np.asarray(t["c"], float)
+    repriced = lam_day is not None and "power_kw" in t
+    c = np.asarray(t["power_kw"] if repriced else t["c"], float)  # power when re-priced, else the recorded cost
     ok = np.all(np.isfinite(x), axis=1) & np.isfinite(u) & np.isfinite(c) & np.all(np.isfinite(xn), axis=1)
     x, u, c, xn, q = x[ok], u[ok], c[ok], xn[ok], q[ok]
     n_act = len(np.unique(u))
     actions = np.linspace(0.0, run.p_max_kw, 12) if n_act > 12 or n_act < 2 else np.unique(u)
-    model = FittedQIteration(actions=actions, random_state=int(run.summary.get("seed", 0) or 0),
-                             **ARBITRAGE_FIT_KWARGS)
-    model.fit(x, u, c, xn, q >= Q_PER_DAY - 1)
+    seed = int(run.summary.get("seed", 0) or 0)
+    if repriced:  # the controller's own morning fit (aggregator.controllers.fit_arbitrage_q)
+        model = fit_arbitrage_q(actions, x, u, c, xn, lam_day, seed)
+    else:
+        model = FittedQIteration(actions=actions, random_state=seed, **ARBITRAGE_FIT_KWARGS)
+        model.fit(x, u, c, xn, q >= Q_PER_DAY - 1)
     med = np.median(x, axis=0)
     quarters = np.arange(Q_PER_DAY)
     ga = np.linspace(min(19.2, x[:, 1].min() - 0.1), max(20.8, x[:, 1].max() + 0.1), n_air)

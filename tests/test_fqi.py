@@ -362,6 +362,50 @@ def test_input_validation():
         fitted.q_values(np.zeros((2, 3)))
 
 
+# ------------------------------------------------------------------ known cost rate
+@pytest.mark.parametrize("strategy", ["full", "backward"])
+def test_cost_rate_reaches_dp_optimum(strategy):
+    # the toy's cost is PRICE[t] x u plus the end penalty: the rate part is known, the penalty is learned
+    X, U, C, XN = toy_data()
+    m = toy_model(strategy, cost_rate=PRICE).fit(X, U, C, XN, cost_measure=U)
+    V = toy_dp()
+    starts = [(0, s) for s in range(S_MAX + 1)] + [(3, 0), (5, 2), (7, 1), (9, 3), (10, 0)]
+    regret = [rollout(m, t0, s0) - V[t0, s0] for t0, s0 in starts]
+    assert max(regret) <= 1e-6 + 0.5, regret
+
+
+def test_cost_rate_q_is_rate_times_measure_plus_continuation():
+    X, U, C, XN = toy_data(600)
+    m = toy_model("backward", n_estimators=10, cost_rate=PRICE, baseline_leaf=10).fit(X, U, C, XN, cost_measure=U)
+    grid = np.array([[t, s] for t in range(H) for s in range(S_MAX + 1)], float)
+    Z = np.column_stack([np.repeat(grid, 2, axis=0), np.tile([0.0, 1.0], grid.shape[0])])
+    measure = m.measure_estimator_.predict(Z).reshape(-1, 2)
+    rest = m.estimator_.predict(Z).reshape(-1, 2)
+    np.testing.assert_allclose(m.q_values(grid), PRICE[grid[:, 0].astype(int)][:, None] * measure + rest)
+    # the measured quantity here is the action itself, and M learns it
+    assert np.mean(np.abs(measure - [0.0, 1.0])) < 0.05 and np.all(measure[:, 1] - measure[:, 0] > 0.7)
+    # the targets stay the Q targets (cost + bootstrap), whatever the decomposition
+    plain = toy_model("backward", n_estimators=10, baseline_leaf=10).fit(X, U, C, XN)
+    assert m.targets_.shape == plain.targets_.shape
+    assert np.corrcoef(m.targets_, plain.targets_)[0, 1] > 0.95
+
+
+def test_cost_rate_validation():
+    X, U, C, XN = toy_data(100)
+    with pytest.raises(ValueError, match="cost_rate needs time_feature"):
+        FittedQIteration(strategy="full", cost_rate=PRICE).fit(X, U, C, XN, cost_measure=U)
+    with pytest.raises(ValueError, match="fit needs cost_measure"):
+        toy_model("full", n_estimators=3, cost_rate=PRICE).fit(X, U, C, XN)
+    with pytest.raises(ValueError, match="X has 100 rows but cost_measure has 99"):
+        toy_model("full", n_estimators=3, cost_rate=PRICE).fit(X, U, C, XN, cost_measure=U[:-1])
+    with pytest.raises(ValueError, match="cost_rate"):
+        toy_model("full", n_estimators=3, cost_rate=PRICE[:5]).fit(X, U, C, XN, cost_measure=U)
+    with pytest.raises(ValueError, match="cost_measure contains 1 NaN"):
+        bad = U.copy()
+        bad[3] = np.nan
+        toy_model("full", n_estimators=3, cost_rate=PRICE).fit(X, U, C, XN, cost_measure=bad)
+
+
 # ---------------------------------------------------------------- exploration
 def test_harmonic_temperature():
     assert harmonic_temperature(0, 2.0) == 2.0
