@@ -89,7 +89,8 @@ class RandomController(DefaultController):
 # weather's and the season's tens of euro out of the cost-to-go, and the [x, u] trees (leaves >= 10,
 # the paper's n_min is 2) fit what the action changes.  README, "What limits the learner": 44 / 44 /
 # 45 % of the MPC's saving on seeds 0 / 1 / 2 against 22 / 41 / 34 % with the paper's single
-# ensemble of 2-sample leaves.
+# ensemble of 2-sample leaves; 50 / 50 / 50 % with the heat price as the known cost rate on top
+# (fit_arbitrage_q, known_cost=True).
 ARBITRAGE_FIT_KWARGS = dict(strategy="backward", time_feature=0, horizon=QUARTERS_PER_DAY, n_estimators=50,
                             min_samples_leaf=10, baseline_leaf=20, n_jobs=2)
 # peak shaving: one decision per day, so one regression of the day's peak on (state, action)

@@ -2,7 +2,8 @@
 
     python experiments/fqi_variants.py [--data DIR] [--days 80] [--seed S] [--random-days N] [--tau0 T]
                                        [--forecast] [--horizon H] [--actions N] [--price-features]
-                                       [--baseline-leaf L] [--leaf N] [--shaping] [--price-rank F]
+                                       [--baseline-leaf L] [--leaf N] [--shaping] [--hold H] [--known-cost]
+                                       [--carry] [--price-rank F]
                                        [--mpc-from RUN_DIR] [--json]
 
 Runs the default controller and one FQI variant on the same plant, days, weather and prices (and
@@ -11,7 +12,8 @@ the perfect-foresight MPC, or takes its daily costs from a finished `dhn simulat
 issue's figures: the 7-day mean M at day 40, the mean M over days 40..79, the saving against the
 default controller and the share of the MPC's saving over days 40..80, comfort, and the mean
 within-day correlation between the CHP power and the heat price (negative: heat is shifted to cheap
-quarters). With no variant option the learner is exactly the one `dhn simulate` runs.
+quarters). With no variant option the learner is the one `dhn simulate` ran before the known cost
+rate; with `--known-cost` it is exactly the one `dhn simulate` runs.
 
 Variants (they change the learner, never the plant or the cost):
   --random-days N   N days of uniformly random actions first, then the harmonic Boltzmann schedule
@@ -37,6 +39,15 @@ Variants (they change the learner, never the plant or the cost):
                     k_a, k_e fitted daily by least squares on the transitions' energy balance; Phi = 0
                     at midnight, so Q' = Q - Phi(x) and no argmin changes, but the value of heat put
                     in now is seen in the same step instead of through hours of regressed bootstrap;
+  --hold H          an exploring action (one the Boltzmann draw picked over the greedy one) is kept for H
+                    quarter-hours, so exploration moves the buildings' temperature, not one quarter's power;
+  --known-cost      the heat price as the estimator's known cost rate (FittedQIteration(cost_rate=...)):
+                    Q = price x M(x, u) + W(x, u), only the delivered power M and the continuation W
+                    regressed; the shipped learner has it (FqiArbitrage(known_cost=True)), this script's
+                    learner only with the flag, so that the rows above it stay comparable;
+  --carry           each midnight transition also pays the value of the state it leaves: min_u Q(x', u) of
+                    the previous day's fit at quarter 0, minus its mean (a relative value carried from day
+                    to day, instead of the one-day horizon's zero);
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
@@ -72,7 +83,7 @@ class VariantFqi(FqiArbitrage):
     def __init__(self, p_max_kw: float, seed: int, random_days: int = 0, tau0: float = 0.5,
                  forecast: bool = False, horizon: int = QUARTERS_PER_DAY, n_actions: int = 12,
                  price_features: bool = False, baseline_leaf: int | None = None, leaf: int | None = None,
-                 shaping: bool = False, hold: int = 1, known_cost: bool = False):
+                 shaping: bool = False, hold: int = 1, known_cost: bool = False, carry: bool = False):
         fit_kwargs = {}
         if leaf is not None:
             fit_kwargs["min_samples_leaf"] = leaf
@@ -87,6 +98,8 @@ class VariantFqi(FqiArbitrage):
         self.forecast = forecast
         self.horizon = horizon
         self.hold = hold
+        self.carry = carry
+        self.prev_model = None
         self.hold_left, self.held_kw = 0, 0.0
         self.outdoor_fc = np.zeros(QUARTERS_PER_DAY)
         if forecast:
@@ -131,6 +144,8 @@ class VariantFqi(FqiArbitrage):
         return c + np.where(last, 0.0, phi(xn)) - phi(x)
 
     def fit(self, lam_eur_mwh: np.ndarray, day: int):
+        if self.carry:
+            return self._fit_carry(np.asarray(lam_eur_mwh, float), day)
         plain = not (self.price_features or self.shaping or self.horizon != QUARTERS_PER_DAY)
         if plain or len(self.tuples) == 0:
             return super().fit(lam_eur_mwh, day)
@@ -147,6 +162,30 @@ class VariantFqi(FqiArbitrage):
         if self.price_features:  # price_cols: set by begin_day from the same prices
             X, XN = self._with_prices(X), self._with_prices(XN)
         return self._fit_model(day, X, a["u"], c, XN, q == QUARTERS_PER_DAY - 1, **log)
+
+    def _fit_carry(self, lam: np.ndarray, day: int):
+        """--carry: each midnight transition also pays the value of the state it leaves, min_u Q(x', u) of
+        the previous day's fit at quarter 0 minus its mean over those states (a relative value: tomorrow
+        is priced like yesterday's fit priced today)."""
+        if len(self.tuples) == 0:
+            return None
+        a = self.tuples.arrays()
+        q = np.rint(a["x"][:, 0]).astype(int)
+        c = quarter_cost_eur(a["power_kw"], lam[q])
+        last = q == QUARTERS_PER_DAY - 1
+        extra = np.zeros(len(c))
+        if self.prev_model is not None and np.any(last):
+            v = self.prev_model.q_values(a["x_next"][last]).min(axis=1)
+            extra[last] = v - v.mean()
+        kw, measure = dict(self.fit_kwargs), None
+        if self.known_cost:
+            kw["cost_rate"] = quarter_cost_eur(1.0, lam)
+            measure = a["power_kw"]
+            # the rest of the cost (c - rate x power) is the carried value: the rate stays exact
+        model = self._fit_model(day, a["x"], a["u"], c + extra, a["x_next"], last, fit_kwargs=kw,
+                                cost_measure=measure)
+        self.prev_model = model
+        return model
 
     def _fit_two_days(self, a: dict, q: np.ndarray, c: np.ndarray, day: int, lam: np.ndarray):
         """--horizon: every transition also stands for slice t + 96 of a second day priced like the first."""
@@ -246,6 +285,7 @@ def main() -> int:
     ap.add_argument("--shaping", action="store_true")
     ap.add_argument("--hold", type=int, default=1, metavar="H")
     ap.add_argument("--known-cost", action="store_true")
+    ap.add_argument("--carry", action="store_true")
     ap.add_argument("--price-rank", type=float, default=None, metavar="F")
     ap.add_argument("--mpc-from", type=Path, default=None, metavar="RUN_DIR")
     ap.add_argument("--json", action="store_true")
@@ -291,7 +331,7 @@ def main() -> int:
             plant = Plant(scenario, inputs, start_row, seed=a.seed, dt_s=cfg.plant_dt_s)
             ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
                              a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping, a.hold,
-                             a.known_cost) \
+                             a.known_cost, a.carry) \
                 if a.price_rank is None else PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
@@ -317,7 +357,7 @@ def main() -> int:
         "price_rank": a.price_rank, "actions": a.actions, "random_days": a.random_days, "tau0": a.tau0,
         "forecast": a.forecast, "horizon": a.horizon, "seed": a.seed,
         "price_features": a.price_features, "baseline_leaf": a.baseline_leaf, "leaf": a.leaf,
-        "shaping": a.shaping, "hold": a.hold, "known_cost": a.known_cost,
+        "shaping": a.shaping, "hold": a.hold, "known_cost": a.known_cost, "carry": a.carry,
         "storage_kwh_per_k": list(fit_log[-1].get("storage_kwh_per_k", ())) if fit_log else None,
         "days": a.days, "wall_s": round(time.monotonic() - t0, 1),
         "M_7day_at_day40": float(np.nanmean(m[33:40])) if a.days >= 40 else None,

@@ -27,8 +27,9 @@ for v in "" "--random-days 7" "--tau0 5" "--forecast" "--forecast --random-days 
   # shellcheck disable=SC2086
   python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" "${paper[@]}" $v --json | tail -1
 done
-for v in "" "--tau0 0.1" "--tau0 0.02" "--horizon 144" "--horizon 192" \
-         "--price-rank 0.2" "--price-rank 0.25" "--price-rank 0.3"; do   # shipped learner, price-rank rule
+for v in "" "--tau0 0.1" "--tau0 0.02" "--tau0 2" "--tau0 5" "--hold 8" "--hold 8 --tau0 2" "--horizon 144" \
+         "--horizon 192" "--known-cost" "--known-cost --horizon 192" "--known-cost --carry" \
+         "--price-rank 0.2" "--price-rank 0.25" "--price-rank 0.3"; do   # learner before/with the known cost rate
   # shellcheck disable=SC2086
   python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" $v --json | tail -1
 done
@@ -37,6 +38,7 @@ for seed in 1 2; do   # other seeds (other buildings, other exploration): these 
     # shellcheck disable=SC2086
     python experiments/fqi_variants.py "${opt[@]}" --seed $seed $v --json | tail -1
   done
+  python experiments/fqi_variants.py "${opt[@]}" --seed $seed --known-cost --json | tail -1
 done
 for r in default80 tracking7 arbitrage80 peak80; do dhn report "$out/$r"; done
 python experiments/gym_compare.py --days 10 "${opt[@]}"
