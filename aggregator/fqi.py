@@ -208,7 +208,23 @@ class _Additive:
         self.residual = residual
 
     def predict(self, Z):
-        return self.base.predict(Z[:, :-1]) + self.residual.predict(Z)
+        return _forest_predict(self.base, Z[:, :-1]) + _forest_predict(self.residual, Z)
+
+
+def _forest_predict(model, Z):
+    """``model.predict(Z)``; for an ``ExtraTreesRegressor`` the mean of its trees summed here in their
+    order, as its own single-job predict does (bitwise the same), but without sklearn's ``Parallel``:
+    run from several threads at once, that swaps the process-wide warning filters under the other
+    threads' feet and they warn that ``delayed`` was used without ``Parallel``."""
+    if not isinstance(model, ExtraTreesRegressor):
+        return model.predict(Z)
+    Z32 = np.ascontiguousarray(Z, dtype=np.float32)
+    out = np.zeros(Z32.shape[0])
+    with config_context(skip_parameter_validation=True, assume_finite=True):
+        for t in model.estimators_:
+            out += t.predict(Z32, check_input=False)
+    out /= len(model.estimators_)
+    return out
 
 
 class FittedQIteration(BaseEstimator):
@@ -374,12 +390,12 @@ class FittedQIteration(BaseEstimator):
         """Deterministic prediction, parallel over row chunks."""
         n_jobs = effective_n_jobs(self.n_jobs)
         if n_jobs <= 1 or Z.shape[0] < 4 * _PREDICT_CHUNK:
-            return model.predict(Z)
+            return _forest_predict(model, Z)
         chunks = np.array_split(np.arange(Z.shape[0]), min(n_jobs * 4, Z.shape[0] // _PREDICT_CHUNK))
         # plain threads, not sklearn's Parallel: its per-call wrapper resets the process-wide warning filters
         # while the forest's own (nested) Parallel in another thread reads them, a race that warned once per chunk
         with ThreadPoolExecutor(max_workers=n_jobs) as pool:
-            parts = list(pool.map(lambda idx: model.predict(Z[idx]), chunks))
+            parts = list(pool.map(lambda idx: _forest_predict(model, Z[idx]), chunks))
         return np.concatenate(parts)
 
     def _predict_all_actions(self, model, X, actions):

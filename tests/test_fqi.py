@@ -362,6 +362,15 @@ def test_input_validation():
         fitted.q_values(np.zeros((2, 3)))
 
 
+def test_forest_predict_is_sklearns_bitwise():
+    # the trees are summed without sklearn's Parallel (thread-safe warning filters), in the same order
+    from aggregator.fqi import _forest_predict
+    X, U, C, XN = toy_data(400)
+    m = toy_model("full", n_estimators=7, n_iterations=2).fit(X, U, C, XN)
+    Z = np.column_stack([X, U])
+    np.testing.assert_array_equal(_forest_predict(m.estimator_, Z), m.estimator_.predict(Z))
+
+
 # ------------------------------------------------------------------ known cost rate
 @pytest.mark.parametrize("strategy", ["full", "backward"])
 def test_cost_rate_reaches_dp_optimum(strategy):
