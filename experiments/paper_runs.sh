@@ -28,7 +28,8 @@ for v in "" "--random-days 7" "--tau0 5" "--forecast" "--forecast --random-days 
   python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" "${paper[@]}" $v --json | tail -1
 done
 for v in "" "--tau0 0.1" "--tau0 0.02" "--tau0 2" "--tau0 5" "--hold 8" "--hold 8 --tau0 2" "--horizon 144" \
-         "--horizon 192" "--known-cost" "--known-cost --horizon 192" "--known-cost --carry" \
+         "--horizon 192" "--known-cost" "--known-cost --baseline-leaf 0 --leaf 2" "--known-cost --tau0 2" \
+         "--known-cost --horizon 192" "--known-cost --carry" \
          "--price-rank 0.2" "--price-rank 0.25" "--price-rank 0.3"; do   # learner before/with the known cost rate
   # shellcheck disable=SC2086
   python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" $v --json | tail -1
