@@ -192,12 +192,7 @@ class _SmallForest:
         return self
 
     def predict(self, Z):
-        Z32 = np.ascontiguousarray(Z, dtype=np.float32)
-        out = np.zeros(Z32.shape[0])
-        with config_context(skip_parameter_validation=True, assume_finite=True):
-            for t in self.trees_:  # fixed order: deterministic sum
-                out += t.predict(Z32, check_input=False)
-        return out / len(self.trees_)
+        return _mean_of_trees(self.trees_, Z)
 
 
 class _Additive:
@@ -211,6 +206,17 @@ class _Additive:
         return _forest_predict(self.base, Z[:, :-1]) + _forest_predict(self.residual, Z)
 
 
+def _mean_of_trees(trees, Z):
+    """The mean prediction of ``trees``, summed in their order (deterministic), without sklearn's ``Parallel``."""
+    Z32 = np.ascontiguousarray(Z, dtype=np.float32)
+    out = np.zeros(Z32.shape[0])
+    with config_context(skip_parameter_validation=True, assume_finite=True):
+        for t in trees:
+            out += t.predict(Z32, check_input=False)
+    out /= len(trees)
+    return out
+
+
 def _forest_predict(model, Z):
     """``model.predict(Z)``; for an ``ExtraTreesRegressor`` the mean of its trees summed here in their
     order, as its own single-job predict does (bitwise the same), but without sklearn's ``Parallel``:
@@ -218,13 +224,7 @@ def _forest_predict(model, Z):
     threads' feet and they warn that ``delayed`` was used without ``Parallel``."""
     if not isinstance(model, ExtraTreesRegressor):
         return model.predict(Z)
-    Z32 = np.ascontiguousarray(Z, dtype=np.float32)
-    out = np.zeros(Z32.shape[0])
-    with config_context(skip_parameter_validation=True, assume_finite=True):
-        for t in model.estimators_:
-            out += t.predict(Z32, check_input=False)
-    out /= len(model.estimators_)
-    return out
+    return _mean_of_trees(model.estimators_, Z)
 
 
 class FittedQIteration(BaseEstimator):
