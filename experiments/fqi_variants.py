@@ -66,7 +66,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage, Transitions  # noqa: E402
+from aggregator.controllers import (QUARTERS_PER_DAY, DefaultController, FqiArbitrage, Transitions,  # noqa: E402
+                                    fit_arbitrage_q)
 from aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa: E402
 from aggregator.exploration import harmonic_temperature  # noqa: E402
 from aggregator.state import ARBITRAGE_FEATURES  # noqa: E402
@@ -170,20 +171,14 @@ class VariantFqi(FqiArbitrage):
         if len(self.tuples) == 0:
             return None
         a = self.tuples.arrays()
-        q = np.rint(a["x"][:, 0]).astype(int)
-        c = quarter_cost_eur(a["power_kw"], lam[q])
-        last = q == QUARTERS_PER_DAY - 1
-        extra = np.zeros(len(c))
+        last = np.rint(a["x"][:, 0]).astype(int) == QUARTERS_PER_DAY - 1
+        extra = np.zeros(len(last))
         if self.prev_model is not None and np.any(last):
             v = self.prev_model.q_values(a["x_next"][last]).min(axis=1)
             extra[last] = v - v.mean()
-        kw, measure = dict(self.fit_kwargs), None
-        if self.known_cost:
-            kw["cost_rate"] = quarter_cost_eur(1.0, lam)
-            measure = a["power_kw"]
-            # the rest of the cost (c - rate x power) is the carried value: the rate stays exact
-        model = self._fit_model(day, a["x"], a["u"], c + extra, a["x_next"], last, fit_kwargs=kw,
-                                cost_measure=measure)
+        # with the known cost rate, the carried value is the rest of the cost that the trees fit
+        model = self._log_fit(day, fit_arbitrage_q(self.actions, a["x"], a["u"], a["power_kw"], a["x_next"], lam,
+                                                   self.seed * 1000 + day, self.known_cost, extra, **self.fit_kwargs))
         self.prev_model = model
         return model
 
