@@ -342,17 +342,19 @@ def fit_arbitrage_policy(run: RunData, day: int, n_air: int = 41):
     if lam is not None and len(lam) >= (day + 1) * Q_PER_DAY:
         lam_day = lam[day * Q_PER_DAY:(day + 1) * Q_PER_DAY]
     repriced = lam_day is not None and "power_kw" in t
-    c = np.asarray(t["power_kw"] if repriced else t["c"], float)  # power when re-priced, else the recorded cost
-    ok = np.all(np.isfinite(x), axis=1) & np.isfinite(u) & np.isfinite(c) & np.all(np.isfinite(xn), axis=1)
-    x, u, c, xn, q = x[ok], u[ok], c[ok], xn[ok], q[ok]
+    # re-priced: the controller's own morning fit from the measured power; else the recorded costs
+    power_or_cost = np.asarray(t["power_kw"] if repriced else t["c"], float)
+    ok = (np.all(np.isfinite(x), axis=1) & np.isfinite(u) & np.isfinite(power_or_cost)
+          & np.all(np.isfinite(xn), axis=1))
+    x, u, power_or_cost, xn, q = x[ok], u[ok], power_or_cost[ok], xn[ok], q[ok]
     n_act = len(np.unique(u))
     actions = np.linspace(0.0, run.p_max_kw, 12) if n_act > 12 or n_act < 2 else np.unique(u)
     seed = int(run.summary.get("seed", 0) or 0)
-    if repriced:  # the controller's own morning fit (aggregator.controllers.fit_arbitrage_q)
-        model = fit_arbitrage_q(actions, x, u, c, xn, lam_day, seed)
+    if repriced:
+        model = fit_arbitrage_q(actions, x, u, power_or_cost, xn, lam_day, seed)
     else:
         model = FittedQIteration(actions=actions, random_state=seed, **ARBITRAGE_FIT_KWARGS)
-        model.fit(x, u, c, xn, q >= Q_PER_DAY - 1)
+        model.fit(x, u, power_or_cost, xn, q >= Q_PER_DAY - 1)
     med = np.median(x, axis=0)
     quarters = np.arange(Q_PER_DAY)
     ga = np.linspace(min(19.2, x[:, 1].min() - 0.1), max(20.8, x[:, 1].max() + 0.1), n_air)
