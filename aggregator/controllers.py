@@ -145,7 +145,8 @@ class FqiArbitrage(DefaultController):
             self.fit_kwargs = dict(ARBITRAGE_FIT_KWARGS)
         self.fit_kwargs.update(fit_kwargs or {})
         self.rng = np.random.default_rng(seed + 11)
-        self.tuples = Transitions(ARBITRAGE_FEATURES)
+        self.features = ARBITRAGE_FEATURES  # the state the aggregator hands this controller (aggregator.state)
+        self.tuples = Transitions(self.features)
         self.model: FittedQIteration | None = None
         self.tau = 0.0
         self.day = 0

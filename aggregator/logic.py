@@ -16,7 +16,7 @@ import numpy as np
 from aggregator.controllers import QUARTERS_PER_DAY, DayContext
 from aggregator.costs import thermal_price_eur_mwh
 from aggregator.dispatch import Dispatcher
-from aggregator.state import History, arbitrage_state, peak_state
+from aggregator.state import ARBITRAGE_FEATURES, History, arbitrage_state, peak_state
 from common.readings import Readings
 
 
@@ -34,7 +34,7 @@ class AggregatorLogic:
         self.setpoint_kw: float | None = None
         self._x: np.ndarray | None = None
         self.day_states: list[np.ndarray] = []
-        self.history = History()
+        self.history = History(features=getattr(controller, "features", ARBITRAGE_FEATURES))
 
     @property
     def uses_market(self) -> bool:

@@ -50,6 +50,7 @@ from scipy.optimize import linprog
 
 from aggregator.controllers import QUARTERS_PER_DAY, DayContext
 from aggregator.costs import QUARTER_H, thermal_price_eur_mwh
+from aggregator.state import MEASURED_FEATURES
 from plant_sim.buildings import infiltration_factor, internal_gains_w
 
 ROW_S = 900.0
@@ -176,6 +177,7 @@ class MpcController:
 
     name = "mpc"
     uses_market = True
+    features = MEASURED_FEATURES  # x[1] air, x[2] outdoor, x[3] supply, x[4] return (aggregator.state)
 
     def __init__(self, model: AggregateModel, lam_all_eur_mwh: np.ndarray, start_row: int, p_max_kw: float,
                  band_c: tuple[float, float] = DEFAULT_BAND_C, horizon_quarters: int = QUARTERS_PER_DAY,

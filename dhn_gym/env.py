@@ -52,8 +52,8 @@ _FEATURE_BOUNDS = {
 
 
 def arbitrage_feature_names() -> tuple[str, ...]:
-    """The names of x_t as aggregator.state builds it now (history features iff USE_HISTORY)."""
-    return agg_state.BASE_FEATURES + (agg_state.HISTORY_FEATURES if agg_state.USE_HISTORY else ())
+    """The names of x_t as aggregator.state builds it for the arbitrage learner."""
+    return agg_state.ARBITRAGE_FEATURES
 
 
 def _box(names, p_max_kw: float, dtype) -> spaces.Box:
@@ -264,8 +264,8 @@ class _DhnPlantEnv(gym.Env):
 class DhnArbitrageEnv(_DhnPlantEnv):
     """Energy arbitrage, one step per quarter-hour.
 
-    observation: x_t (aggregator.state): quarter-hour, mean air C, outdoor C, supply C, return C
-        [, 6-h EMA of mean air C, 6-h EMA of CHP kW when aggregator.state.USE_HISTORY].
+    observation: x_t (aggregator.state.ARBITRAGE_FEATURES): quarter-hour, mean air C, outdoor C,
+        6-h EMA of mean air C.
     action: Discrete(n_actions) -> np.linspace(0, P_max, n_actions) kW (or Box [0, 1] x P_max).
     reward: -P_T lambda_t 0.25 h (EUR), P_T the quarter's measured mean CHP power.
     episode: `days` days from `start`; truncated at the end (the plant would go on).

@@ -3,7 +3,7 @@
     python experiments/fqi_variants.py [--data DIR] [--days 80] [--seed S] [--random-days N] [--tau0 T]
                                        [--forecast] [--horizon H] [--actions N] [--price-features]
                                        [--baseline-leaf L] [--leaf N] [--shaping] [--hold H] [--known-cost]
-                                       [--carry] [--price-rank F]
+                                       [--carry] [--features NAMES] [--price-rank F]
                                        [--mpc-from RUN_DIR] [--json]
 
 Runs the default controller and one FQI variant on the same plant, days, weather and prices (and
@@ -48,6 +48,11 @@ Variants (they change the learner, never the plant or the cost):
   --carry           each midnight transition also pays the value of the state it leaves: min_u Q(x', u) of
                     the previous day's fit at quarter 0, minus its mean (a relative value carried from day
                     to day, instead of the one-day horizon's zero);
+  --features NAMES  the learner's state, comma-separated from aggregator.state.MEASURED_FEATURES (taken in
+                    that order; quarter_hour among them; default: the shipped ARBITRAGE_FEATURES);
+                    `--features all` is every measured one,
+                    the shipped state until the flow-driven ones were left out (README, "What limits the
+                    learner");
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
@@ -70,7 +75,7 @@ from aggregator.controllers import (QUARTERS_PER_DAY, DefaultController, FqiArbi
                                     fit_arbitrage_q)
 from aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa: E402
 from aggregator.exploration import harmonic_temperature  # noqa: E402
-from aggregator.state import ARBITRAGE_FEATURES  # noqa: E402
+from aggregator.state import ARBITRAGE_FEATURES, MEASURED_FEATURES, feature_columns  # noqa: E402
 from common.progress import Progress  # noqa: E402
 from launch import simulate as sim  # noqa: E402
 from launch.inprocess import run_arm  # noqa: E402
@@ -84,7 +89,8 @@ class VariantFqi(FqiArbitrage):
     def __init__(self, p_max_kw: float, seed: int, random_days: int = 0, tau0: float = 0.5,
                  forecast: bool = False, horizon: int = QUARTERS_PER_DAY, n_actions: int = 12,
                  price_features: bool = False, baseline_leaf: int | None = None, leaf: int | None = None,
-                 shaping: bool = False, hold: int = 1, known_cost: bool = False, carry: bool = False):
+                 shaping: bool = False, hold: int = 1, known_cost: bool = False, carry: bool = False,
+                 features: tuple[str, ...] = ARBITRAGE_FEATURES):
         fit_kwargs = {}
         if leaf is not None:
             fit_kwargs["min_samples_leaf"] = leaf
@@ -103,8 +109,8 @@ class VariantFqi(FqiArbitrage):
         self.prev_model = None
         self.hold_left, self.held_kw = 0, 0.0
         self.outdoor_fc = np.zeros(QUARTERS_PER_DAY)
-        if forecast:
-            self.tuples = Transitions(ARBITRAGE_FEATURES + ("outdoor_rest_of_day_c",))
+        self.features = tuple(features)  # the state the aggregator hands over (aggregator.logic)
+        self.tuples = Transitions(self.features + (("outdoor_rest_of_day_c",) if forecast else ()))
 
     def _x(self, quarter: int, x: np.ndarray) -> np.ndarray:
         if not self.forecast:
@@ -281,6 +287,7 @@ def main() -> int:
     ap.add_argument("--hold", type=int, default=1, metavar="H")
     ap.add_argument("--known-cost", action="store_true")
     ap.add_argument("--carry", action="store_true")
+    ap.add_argument("--features", default=",".join(ARBITRAGE_FEATURES), metavar="NAMES")
     ap.add_argument("--price-rank", type=float, default=None, metavar="F")
     ap.add_argument("--mpc-from", type=Path, default=None, metavar="RUN_DIR")
     ap.add_argument("--json", action="store_true")
@@ -293,6 +300,17 @@ def main() -> int:
         return 2
     if (a.price_features or a.shaping) and a.horizon != QUARTERS_PER_DAY:
         print("fqi_variants: error: --price-features and --shaping work with the one-day horizon only", file=sys.stderr)
+        return 2
+    asked = MEASURED_FEATURES if a.features == "all" else tuple(f for f in a.features.split(",") if f)
+    features = tuple(f for f in MEASURED_FEATURES if f in asked)  # in the measured order
+    try:
+        feature_columns(tuple(f for f in asked if f not in features) or features)
+    except ValueError as e:
+        print(f"fqi_variants: error: --features: {e}", file=sys.stderr)
+        return 2
+    if a.shaping and not {"mean_air_c", "outdoor_c", "mean_air_ema6h_c"} <= set(features):
+        print("fqi_variants: error: --shaping needs mean_air_c, outdoor_c and mean_air_ema6h_c in --features",
+              file=sys.stderr)
         return 2
     if a.hold < 1:
         print("fqi_variants: error: --hold must be >= 1", file=sys.stderr)
@@ -326,7 +344,7 @@ def main() -> int:
             plant = Plant(scenario, inputs, start_row, seed=a.seed, dt_s=cfg.plant_dt_s)
             ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
                              a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping, a.hold,
-                             a.known_cost, a.carry) \
+                             a.known_cost, a.carry, features) \
                 if a.price_rank is None else PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
@@ -353,6 +371,7 @@ def main() -> int:
         "forecast": a.forecast, "horizon": a.horizon, "seed": a.seed,
         "price_features": a.price_features, "baseline_leaf": a.baseline_leaf, "leaf": a.leaf,
         "shaping": a.shaping, "hold": a.hold, "known_cost": a.known_cost, "carry": a.carry,
+        "features": list(features),
         "storage_kwh_per_k": list(fit_log[-1].get("storage_kwh_per_k", ())) if fit_log else None,
         "days": a.days, "wall_s": round(time.monotonic() - t0, 1),
         "M_7day_at_day40": float(np.nanmean(m[33:40])) if a.days >= 40 else None,

@@ -18,27 +18,34 @@ dhn simulate --controller fqi --objective peak --days 80 --start 2014-01-01 "${o
 python experiments/replay_coldest.py "$out/arbitrage80" "${opt[@]}"
 python experiments/replay_coldest.py "$out/arbitrage80" "${opt[@]}" --settle
 # the learner variants of the README's "what limits the learner" tables (8-12 min each); the first
-# ones on the paper's trees (one ensemble, 2-sample leaves), the learner shipped before the baseline
+# ones on the paper's trees (one ensemble, 2-sample leaves), the learner shipped before the baseline;
+# all of them, up to the state rows, on every measured feature (the state shipped until then)
 paper=(--baseline-leaf 0 --leaf 2)
+all=(--features all)
 for v in "" "--random-days 7" "--tau0 5" "--forecast" "--forecast --random-days 7" "--horizon 144" "--horizon 192" \
          "--actions 2" "--actions 3" "--price-features" "--shaping" "--leaf 10" "--baseline-leaf 10" \
          "--baseline-leaf 20" "--baseline-leaf 50" "--baseline-leaf 20 --price-features" \
          "--baseline-leaf 20 --forecast" "--baseline-leaf 20 --price-features --shaping"; do
   # shellcheck disable=SC2086
-  python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" "${paper[@]}" $v --json | tail -1
+  python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" "${all[@]}" "${paper[@]}" $v --json | tail -1
 done
 for v in "" "--tau0 0.1" "--tau0 0.02" "--tau0 2" "--tau0 5" "--hold 8" "--hold 8 --tau0 2" "--horizon 144" \
          "--horizon 192" "--known-cost" "--known-cost --baseline-leaf 0 --leaf 2" "--known-cost --tau0 2" \
          "--known-cost --horizon 192" "--known-cost --carry" \
          "--price-rank 0.2" "--price-rank 0.25" "--price-rank 0.3"; do   # learner before/with the known cost rate
   # shellcheck disable=SC2086
-  python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" $v --json | tail -1
+  python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" "${all[@]}" $v --json | tail -1
+done
+fd=quarter_hour,mean_air_c,outdoor_c,mean_air_ema6h_c   # the state rows: which measured features the learner sees
+for f in "$fd,supply_c,return_c" "$fd,chp_ema6h_kw" "quarter_hour,mean_air_c,outdoor_c,supply_c,return_c" "$fd"; do
+  python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" --known-cost --features "$f" --json | tail -1
 done
 for seed in 1 2; do   # other seeds (other buildings, other exploration): these run their own MPC
   for v in "${paper[*]}" "${paper[*]} --baseline-leaf 20" "${paper[*]} --leaf 10" ""; do
     # shellcheck disable=SC2086
-    python experiments/fqi_variants.py "${opt[@]}" --seed $seed $v --json | tail -1
+    python experiments/fqi_variants.py "${opt[@]}" --seed $seed "${all[@]}" $v --json | tail -1
   done
+  python experiments/fqi_variants.py "${opt[@]}" --seed $seed "${all[@]}" --known-cost --json | tail -1
   python experiments/fqi_variants.py "${opt[@]}" --seed $seed --known-cost --json | tail -1
 done
 for r in default80 tracking7 arbitrage80 peak80; do dhn report "$out/$r"; done
