@@ -41,6 +41,8 @@ class MatureGreedy(FqiArbitrage):
     def __init__(self, tuples: dict, p_max_kw: float, seed: int, day_row: int, lam_all: np.ndarray,
                  fit_kwargs: dict | None = None, known_cost: bool = True):
         super().__init__(p_max_kw, seed, fit_kwargs=fit_kwargs, known_cost=known_cost)
+        if "feature_names" in tuples:  # act on the state the transitions were recorded in
+            self.features = tuple(str(f) for f in tuples["feature_names"])
         self.greedy = True
         self.stored = tuples
         self.day_row = day_row
