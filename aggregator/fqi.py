@@ -106,6 +106,7 @@ from __future__ import annotations
 
 import numbers
 import time as _time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -128,6 +129,8 @@ _MAX_SEED = np.iinfo(np.int32).max
 _PARALLEL_MIN_SAMPLES = 3000
 # rows per chunk for parallel prediction
 _PREDICT_CHUNK = 2048
+# the message sklearn's Parallel workers warn with when they find the warning filters emptied
+_DELAYED_WARNING = ".*sklearn.utils.parallel.delayed. should be used with"
 # training states used to estimate q_spread_ after a fit
 _SPREAD_SAMPLE = 2048
 
@@ -366,13 +369,19 @@ class FittedQIteration(BaseEstimator):
             )
 
     def _extra_trees(self, rs, Z, y, min_samples_leaf, n_jobs):
-        model = ExtraTreesRegressor(
-            n_estimators=self.n_estimators,
-            min_samples_leaf=min_samples_leaf,
-            max_features=self.max_features,
-            n_jobs=n_jobs,
-            random_state=rs.randint(_MAX_SEED),
-        ).fit(Z, y)
+        # sklearn's threaded forest fit resets the process-wide warning filters from each worker
+        # (scikit-learn issue 32631): two workers at once can leave them emptied for good, and every later
+        # task then warns that `delayed` was used without `Parallel`.  Fitting inside catch_warnings puts
+        # the caller's filters back afterwards; the filter added here hides that one false warning.
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=_DELAYED_WARNING, category=UserWarning)
+            model = ExtraTreesRegressor(
+                n_estimators=self.n_estimators,
+                min_samples_leaf=min_samples_leaf,
+                max_features=self.max_features,
+                n_jobs=n_jobs,
+                random_state=rs.randint(_MAX_SEED),
+            ).fit(Z, y)
         # predict single-threaded per row chunk (see _predict): bitwise reproducible
         return model.set_params(n_jobs=1)
 
