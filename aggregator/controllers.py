@@ -91,6 +91,9 @@ class RandomController(DefaultController):
 # 45 % of the MPC's saving on seeds 0 / 1 / 2 against 22 / 41 / 34 % with the paper's single
 # ensemble of 2-sample leaves; 50 / 50 / 50 % with the heat price as the known cost rate on top
 # (fit_arbitrage_q, known_cost=True).
+ARBITRAGE_TAU0 = 2.0
+"""The arbitrage learner's initial Boltzmann temperature relative to the Q spread, cooled harmonically
+per day (README, "What limits the learner": 0.5 before the state left out the flow-driven features)."""
 ARBITRAGE_FIT_KWARGS = dict(strategy="backward", time_feature=0, horizon=QUARTERS_PER_DAY, n_estimators=50,
                             min_samples_leaf=10, baseline_leaf=20, n_jobs=2)
 # peak shaving: one decision per day, so one regression of the day's peak on (state, action)
@@ -130,7 +133,7 @@ class FqiArbitrage(DefaultController):
     name = "fqi"
     uses_market = True
 
-    def __init__(self, p_max_kw: float, seed: int, n_actions: int = 12, tau0: float = 0.5,
+    def __init__(self, p_max_kw: float, seed: int, n_actions: int = 12, tau0: float = ARBITRAGE_TAU0,
                  fit_kwargs: dict | None = None, receding: bool = False, known_cost: bool = True):
         self.actions = np.linspace(0.0, p_max_kw, n_actions)
         self.seed = seed

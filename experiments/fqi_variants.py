@@ -13,13 +13,13 @@ issue's figures: the 7-day mean M at day 40, the mean M over days 40..79, the sa
 default controller and the share of the MPC's saving over days 40..80, comfort, and the mean
 within-day correlation between the CHP power and the heat price (negative: heat is shifted to cheap
 quarters). With no variant option the learner is the one `dhn simulate` ran before the known cost
-rate; with `--known-cost` it is exactly the one `dhn simulate` runs.
+rate, on today's state; with `--known-cost --tau0 2` it is exactly the one `dhn simulate` runs.
 
 Variants (they change the learner, never the plant or the cost):
   --random-days N   N days of uniformly random actions first, then the harmonic Boltzmann schedule
                     restarted (the exploration of FqiPeak);
   --actions N       N CHP power levels 0..P_max to choose from (default 12; 2 = all or nothing);
-  --tau0 T          the initial Boltzmann temperature relative to the Q spread (default 0.5);
+  --tau0 T          the initial Boltzmann temperature relative to the Q spread (default 0.5, shipped 2);
   --forecast        one more state feature: the forecast mean outdoor temperature over the rest of
                     the day (the perfect forecast the peak-shaving state also uses);
   --horizon H       look H quarter-hours ahead (96 < H <= 192) instead of to midnight: each stored

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage, fit_arbitrage_q
+from aggregator.controllers import (ARBITRAGE_TAU0, QUARTERS_PER_DAY, DefaultController, FqiArbitrage,
+                                    fit_arbitrage_q)
 from aggregator.costs import quarter_cost_eur
 from aggregator.exploration import harmonic_temperature
 from aggregator.fqi import FittedQIteration
@@ -33,7 +34,7 @@ from launch.inprocess import run_arm
 class EnvFqiAgent:
     """Fitted Q-iteration driven by env.step's outputs (one action per quarter-hour, one-day horizon)."""
 
-    def __init__(self, actions_kw: np.ndarray, seed: int, tau0: float = 0.5, fit_kwargs: dict | None = None):
+    def __init__(self, actions_kw: np.ndarray, seed: int, tau0: float = ARBITRAGE_TAU0, fit_kwargs: dict | None = None):
         self.actions = np.asarray(actions_kw, dtype=float)
         self.seed = seed
         self.tau0 = tau0
@@ -88,7 +89,7 @@ def run_random(env: DhnArbitrageEnv, seed: int) -> dict:
     return rec
 
 
-def run_fqi(env: DhnArbitrageEnv, seed: int, tau0: float = 0.5, log=None) -> tuple[dict, EnvFqiAgent]:
+def run_fqi(env: DhnArbitrageEnv, seed: int, tau0: float = ARBITRAGE_TAU0, log=None) -> tuple[dict, EnvFqiAgent]:
     agent = EnvFqiAgent(env.actions_kw, seed, tau0)
     obs, info = env.reset(seed=seed)
     rec = {"cost": [], "viol": [], "energy": [], "day": []}
@@ -125,7 +126,7 @@ def main(argv=None) -> int:
     p.add_argument("--start", type=dt.date.fromisoformat, default=dt.date(2014, 1, 1))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--buildings", type=int, default=None)
-    p.add_argument("--tau0", type=float, default=0.5)
+    p.add_argument("--tau0", type=float, default=ARBITRAGE_TAU0)
     p.add_argument("--obs-dtype", choices=("float32", "float64"), default="float32")
     p.add_argument("--reference", action="store_true",
                    help="also run aggregator.controllers.FqiArbitrage through run_arm")

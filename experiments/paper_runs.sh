@@ -40,6 +40,10 @@ fd=quarter_hour,mean_air_c,outdoor_c,mean_air_ema6h_c   # the state rows: which 
 for f in "$fd,supply_c,return_c" "$fd,chp_ema6h_kw" "quarter_hour,mean_air_c,outdoor_c,supply_c,return_c" "$fd"; do
   python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" --known-cost --features "$f" --json | tail -1
 done
+for v in "--tau0 2" "--horizon 192"; do   # on the shipped state; --tau0 2 is the dhn simulate run
+  # shellcheck disable=SC2086
+  python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" --known-cost $v --json | tail -1
+done
 for seed in 1 2; do   # other seeds (other buildings, other exploration): these run their own MPC
   for v in "${paper[*]}" "${paper[*]} --baseline-leaf 20" "${paper[*]} --leaf 10" ""; do
     # shellcheck disable=SC2086
@@ -47,6 +51,7 @@ for seed in 1 2; do   # other seeds (other buildings, other exploration): these 
   done
   python experiments/fqi_variants.py "${opt[@]}" --seed $seed "${all[@]}" --known-cost --json | tail -1
   python experiments/fqi_variants.py "${opt[@]}" --seed $seed --known-cost --json | tail -1
+  python experiments/fqi_variants.py "${opt[@]}" --seed $seed --known-cost --tau0 2 --json | tail -1
 done
 for r in default80 tracking7 arbitrage80 peak80; do dhn report "$out/$r"; done
 python experiments/gym_compare.py --days 10 "${opt[@]}"

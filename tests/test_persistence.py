@@ -33,8 +33,9 @@ def test_snapshot_restore_round_trip_and_journal_rows(tmp_path):
     """A step's record comes back bit-exactly; heavy parts stay out of the per-step state."""
     logic = _logic()
     ctl = logic.controller
+    k = len(ctl.tuples.feature_names)
     for i in range(3):
-        ctl.tuples.add(np.arange(7.0) + i, 100.0 * i, 0.5 * i, 90.0 * i, np.arange(7.0) - i, 0)
+        ctl.tuples.add(np.arange(float(k)) + i, 100.0 * i, 0.5 * i, 90.0 * i, np.arange(float(k)) - i, 0)
     ctl.model = {"a fitted model": list(range(1000))}
     ctl.rng.random(5)
     state = snapshot(logic)
