@@ -50,9 +50,8 @@ Variants (they change the learner, never the plant or the cost):
                     to day, instead of the one-day horizon's zero);
   --features NAMES  the learner's state, comma-separated from aggregator.state.MEASURED_FEATURES (taken in
                     that order; quarter_hour among them; default: the shipped ARBITRAGE_FEATURES);
-                    `--features all` is every measured one,
-                    the shipped state until the flow-driven ones were left out (README, "What limits the
-                    learner");
+                    `--features all` is every measured one, the shipped state until the flow-driven ones
+                    were left out (README, "What limits the learner");
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
