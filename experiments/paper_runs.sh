@@ -40,7 +40,7 @@ fd=quarter_hour,mean_air_c,outdoor_c,mean_air_ema6h_c   # the state rows: which 
 for f in "$fd,supply_c,return_c" "$fd,chp_ema6h_kw" "quarter_hour,mean_air_c,outdoor_c,supply_c,return_c" "$fd"; do
   python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" --known-cost --features "$f" --json | tail -1
 done
-for v in "--tau0 2" "--horizon 192"; do   # on the shipped state; --tau0 2 is the dhn simulate run
+for v in "--tau0 2" "--horizon 192" "--tau0 2 --forecast" "--tau0 2 --carry"; do   # on the shipped state; --tau0 2 is dhn simulate
   # shellcheck disable=SC2086
   python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" --known-cost $v --json | tail -1
 done
