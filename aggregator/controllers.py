@@ -134,7 +134,8 @@ class FqiArbitrage(DefaultController):
     uses_market = True
 
     def __init__(self, p_max_kw: float, seed: int, n_actions: int = 12, tau0: float = ARBITRAGE_TAU0,
-                 fit_kwargs: dict | None = None, receding: bool = False, known_cost: bool = True):
+                 fit_kwargs: dict | None = None, receding: bool = False, known_cost: bool = True,
+                 features: tuple[str, ...] = ARBITRAGE_FEATURES):
         self.actions = np.linspace(0.0, p_max_kw, n_actions)
         self.seed = seed
         self.tau0 = tau0
@@ -148,7 +149,7 @@ class FqiArbitrage(DefaultController):
             self.fit_kwargs = dict(ARBITRAGE_FIT_KWARGS)
         self.fit_kwargs.update(fit_kwargs or {})
         self.rng = np.random.default_rng(seed + 11)
-        self.features = ARBITRAGE_FEATURES  # the state the aggregator hands this controller (aggregator.state)
+        self.features = tuple(features)  # the state the aggregator hands this controller (aggregator.state)
         self.tuples = Transitions(self.features)
         self.model: FittedQIteration | None = None
         self.tau = 0.0

@@ -95,7 +95,8 @@ class VariantFqi(FqiArbitrage):
             fit_kwargs["min_samples_leaf"] = leaf
         if baseline_leaf is not None:
             fit_kwargs["baseline_leaf"] = baseline_leaf or None
-        super().__init__(p_max_kw, seed, n_actions=n_actions, tau0=tau0, fit_kwargs=fit_kwargs, known_cost=known_cost)
+        super().__init__(p_max_kw, seed, n_actions=n_actions, tau0=tau0, fit_kwargs=fit_kwargs, known_cost=known_cost,
+                         features=features)
         self.random_days = random_days
         self.price_features = price_features
         self.shaping = shaping
@@ -108,8 +109,8 @@ class VariantFqi(FqiArbitrage):
         self.prev_model = None
         self.hold_left, self.held_kw = 0, 0.0
         self.outdoor_fc = np.zeros(QUARTERS_PER_DAY)
-        self.features = tuple(features)  # the state the aggregator hands over (aggregator.logic)
-        self.tuples = Transitions(self.features + (("outdoor_rest_of_day_c",) if forecast else ()))
+        if forecast:  # the aggregator's state plus the forecast this controller appends (_x)
+            self.tuples = Transitions(self.features + ("outdoor_rest_of_day_c",))
 
     def _x(self, quarter: int, x: np.ndarray) -> np.ndarray:
         if not self.forecast:
@@ -302,8 +303,8 @@ def main() -> int:
         return 2
     asked = MEASURED_FEATURES if a.features == "all" else tuple(f for f in a.features.split(",") if f)
     features = tuple(f for f in MEASURED_FEATURES if f in asked)  # in the measured order
-    try:
-        feature_columns(tuple(f for f in asked if f not in features) or features)
+    try:  # unknown names first, then quarter_hour among them
+        feature_columns(features + tuple(f for f in asked if f not in MEASURED_FEATURES))
     except ValueError as e:
         print(f"fqi_variants: error: --features: {e}", file=sys.stderr)
         return 2

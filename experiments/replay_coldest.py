@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage  # noqa: E402
 from aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa: E402
+from aggregator.state import ARBITRAGE_FEATURES  # noqa: E402
 from launch.inprocess import run_arm  # noqa: E402
 from plant_sim.data import load_inputs  # noqa: E402
 from plant_sim.plant import Plant  # noqa: E402
@@ -40,9 +41,9 @@ class MatureGreedy(FqiArbitrage):
 
     def __init__(self, tuples: dict, p_max_kw: float, seed: int, day_row: int, lam_all: np.ndarray,
                  fit_kwargs: dict | None = None, known_cost: bool = True):
-        super().__init__(p_max_kw, seed, fit_kwargs=fit_kwargs, known_cost=known_cost)
-        if "feature_names" in tuples:  # act on the state the transitions were recorded in
-            self.features = tuple(str(f) for f in tuples["feature_names"])
+        # act on the state the transitions were recorded in
+        features = tuple(str(f) for f in tuples["feature_names"]) if "feature_names" in tuples else ARBITRAGE_FEATURES
+        super().__init__(p_max_kw, seed, fit_kwargs=fit_kwargs, known_cost=known_cost, features=features)
         self.greedy = True
         self.stored = tuples
         self.day_row = day_row

@@ -70,3 +70,14 @@ def test_each_controller_gets_the_state_it_asks_for(tmp_path):
                        out=tmp_path / "r", progress=False, mpc=False, seed=0))
     t = np.load(tmp_path / "r" / "tuples.npz")
     assert tuple(str(s) for s in t["feature_names"]) == ARBITRAGE_FEATURES and t["x"].shape[1] == 4
+
+
+def test_fqi_records_transitions_in_the_state_it_was_given():
+    # a learner on other features (e.g. a replay of tuples recorded before the state changed) stores and
+    # reshapes its transitions with those features, not the shipped ones
+    from aggregator.controllers import FqiArbitrage
+    ctl = FqiArbitrage(1100.0, 0, features=MEASURED_FEATURES)
+    assert ctl.tuples.feature_names == MEASURED_FEATURES
+    for i in range(4):
+        ctl.tuples.add(np.arange(7.0) + i, 0.0, 0.0, 0.0, np.arange(7.0) - i, 0)
+    assert ctl.tuples.arrays()["x"].shape == (4, 7)
