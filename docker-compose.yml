@@ -29,7 +29,7 @@ services:
       context: .
       target: full
     image: dhn-tcl-control:full
-    command: ["python", "-m", "plant_sim.node", "--progress"]
+    command: ["python", "-m", "dhn.plant_sim.node", "--progress"]
     environment:
       <<: *run-env
       DHN_RESULT: /results/plant.pkl
@@ -43,7 +43,7 @@ services:
       context: .
       target: full
     image: dhn-tcl-control:full
-    command: ["python", "-m", "aggregator.node"]
+    command: ["python", "-m", "dhn.aggregator.node"]
     environment:
       <<: *run-env
       DHN_RESULT: /results/aggregator.pkl
@@ -57,7 +57,7 @@ services:
       context: .
       target: agent
     image: dhn-tcl-control:agent
-    command: ["python", "-m", "agents.node"]
+    command: ["python", "-m", "dhn.agents.node"]
     environment:
       DHN_ROUTER: tcp/router:7447
       DHN_PREFIX: dhn

@@ -1,6 +1,6 @@
 """A swarm agent process: hosts K TCL agents (agents.pool.AgentPool) on the zenoh bus.
 
-    python -m agents.node --connect tcp/127.0.0.1:7447 [--count K] [--processes N]
+    python -m dhn.agents.node --connect tcp/127.0.0.1:7447 [--count K] [--processes N]
 
 It asks the plant (`<prefix>/plant/join`) for K free buildings, declares one liveliness token per
 building, then per dispatch step k: on the plant's readings it publishes each building's bid
@@ -31,13 +31,13 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from agents.bids import BidCurve  # noqa: E402
-from agents.pool import AgentPool  # noqa: E402
-from agents.tcl import corner_priority, valve_open  # noqa: E402
-from common.bus import (DEFAULT_ENDPOINT, DEFAULT_PREFIX, BusError, Keys, Malformed, close_all, decode,  # noqa: E402
+from dhn.agents.bids import BidCurve  # noqa: E402
+from dhn.agents.pool import AgentPool  # noqa: E402
+from dhn.agents.tcl import corner_priority, valve_open  # noqa: E402
+from dhn.bus.protocol import (DEFAULT_ENDPOINT, DEFAULT_PREFIX, BusError, Keys, Malformed, close_all, decode,  # noqa: E402
                         encode, env_default, is_put, open_node_session, safe_callback)
-from common.security import parse_ids  # noqa: E402
-from common.readings import Readings  # noqa: E402
+from dhn.bus.security import parse_ids  # noqa: E402
+from dhn.bus.readings import Readings  # noqa: E402
 
 log = logging.getLogger("dhn.agent")
 FAILOVER_AFTER = 2
@@ -261,7 +261,7 @@ def run_agent(connect: str, prefix: str, count: int, join_timeout_s: float, name
     """One agent process: open the session (`config_file`: its zenoh config, e.g. its credentials; None:
     $DHN_ZENOH_CONFIG or none), join (`want`: exactly these building ids), run; the exit code (2: an unusable
     config file, 1: router unreachable or credentials refused, 3: no building within the join timeout)."""
-    session, code = open_node_session("agents.node", connect, config_file, config_label="--zenoh-config")
+    session, code = open_node_session("dhn.agents.node", connect, config_file, config_label="--zenoh-config")
     if session is None:
         return code
     node = AgentNode(session, Keys(prefix), count, name, valve_timing)
@@ -335,7 +335,7 @@ def supervise(n_proc: int, counts: list[int], run) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m agents.node", description="swarm TCL agent process(es)")
+    ap = argparse.ArgumentParser(prog="python -m dhn.agents.node", description="swarm TCL agent process(es)")
     ap.add_argument("--connect", default=env_default("ROUTER", DEFAULT_ENDPOINT), help="zenoh router endpoint")
     ap.add_argument("--prefix", default=env_default("PREFIX", DEFAULT_PREFIX))
     ap.add_argument("--count", type=int, default=env_default("AGENTS_PER_PROCESS", 1, int),

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.tcl import corner_priority, expected_flow_kg_s, valve_open
-from agents.thermostat import Hysteresis
+from dhn.agents.tcl import corner_priority, expected_flow_kg_s, valve_open
+from dhn.agents.thermostat import Hysteresis
 
 
 class AgentPool:

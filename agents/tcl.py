@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.physics import COMFORT_MAX_C, COMFORT_MIN_C
-from common.substation import open_flow_kg_s
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
+from dhn.substation import open_flow_kg_s
 
 
 def state_of_charge(air_c, t_min_c: float = COMFORT_MIN_C, t_max_c: float = COMFORT_MAX_C):

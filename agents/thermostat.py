@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.physics import COMFORT_MAX_C, COMFORT_MIN_C
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
 
 
 class Hysteresis:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.bids import BidCurve, curves_to_events
+from dhn.agents.bids import BidCurve, curves_to_events
 
 
 def clear_events(base_flow: float, breaks: np.ndarray, drops: np.ndarray, target_flow: float) -> tuple[float, float]:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.bids import BidCurve, curves_to_events
+from dhn.agents.bids import BidCurve, curves_to_events
 
 
 def concentrate(curves: list[BidCurve]) -> BidCurve:

@@ -1,6 +1,6 @@
 """A concentrator node: one per street or feeder, between its agents and the aggregator.
 
-    python -m aggregator.concentrator_node --connect tcp/127.0.0.1:7447 --name s0 --buildings 0-249
+    python -m dhn.aggregator.concentrator_node --connect tcp/127.0.0.1:7447 --name s0 --buildings 0-249
 
 Per dispatch step k it collects the bids of its buildings' live agents (`<prefix>/tcl/<id>/bid`,
 waiting at most --bid-timeout for each live one), sums them into one bid curve in building order
@@ -23,11 +23,11 @@ import time
 
 import numpy as np
 
-from agents.tcl import valve_open
-from aggregator.concentrator import concentrate_steps
-from common.bus import (DEFAULT_ENDPOINT, DEFAULT_PREFIX, BusError, Keys, Malformed, close_all, decode, encode,
+from dhn.agents.tcl import valve_open
+from dhn.aggregator.concentrator import concentrate_steps
+from dhn.bus.protocol import (DEFAULT_ENDPOINT, DEFAULT_PREFIX, BusError, Keys, Malformed, close_all, decode, encode,
                         env_default, is_put, open_node_session, safe_callback)
-from common.security import format_ids, parse_ids
+from dhn.bus.security import format_ids, parse_ids
 
 log = logging.getLogger("dhn.concentrator")
 
@@ -207,7 +207,7 @@ class ConcentratorNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m aggregator.concentrator_node", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m dhn.aggregator.concentrator_node", description=__doc__.splitlines()[0])
     ap.add_argument("--connect", default=env_default("ROUTER", DEFAULT_ENDPOINT), help="zenoh router endpoint")
     ap.add_argument("--prefix", default=env_default("PREFIX", DEFAULT_PREFIX))
     ap.add_argument("--name", required=True, help="this concentrator's name (a key chunk, e.g. s0)")

@@ -9,10 +9,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from aggregator.costs import quarter_cost_eur
-from aggregator.exploration import harmonic_temperature
-from aggregator.fqi import FittedQIteration
-from aggregator.state import ARBITRAGE_FEATURES, PEAK_FEATURES
+from dhn.aggregator.costs import quarter_cost_eur
+from dhn.aggregator.exploration import harmonic_temperature
+from dhn.aggregator.fqi import FittedQIteration
+from dhn.aggregator.state import ARBITRAGE_FEATURES, PEAK_FEATURES
 
 QUARTERS_PER_DAY = 96
 

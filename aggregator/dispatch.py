@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.bids import BidCurve
-from aggregator.clearing import clear, clear_steps
-from aggregator.pi import PIController
+from dhn.agents.bids import BidCurve
+from dhn.aggregator.clearing import clear, clear_steps
+from dhn.aggregator.pi import PIController
 
 
 class Dispatcher:

@@ -118,7 +118,7 @@ from sklearn.tree import ExtraTreeRegressor
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
-from aggregator.exploration import boltzmann_probabilities, q_spread
+from dhn.aggregator.exploration import boltzmann_probabilities, q_spread
 
 __all__ = ["FittedQIteration"]
 

@@ -170,7 +170,7 @@ class Journal:
 
     def transitions(self, feature_names, up_to_step: int | None = None):
         """The recorded transitions as aggregator.controllers.Transitions (in the order they were made)."""
-        from aggregator.controllers import Transitions
+        from dhn.aggregator.controllers import Transitions
         t = Transitions(tuple(feature_names))
         sql = "SELECT x, u, c, power_kw, x_next, day FROM transitions"
         args: tuple = ()

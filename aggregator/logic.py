@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from aggregator.controllers import QUARTERS_PER_DAY, DayContext
-from aggregator.costs import thermal_price_eur_mwh
-from aggregator.dispatch import Dispatcher
-from aggregator.state import ARBITRAGE_FEATURES, History, arbitrage_state, peak_state
-from common.readings import Readings
+from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext
+from dhn.aggregator.costs import thermal_price_eur_mwh
+from dhn.aggregator.dispatch import Dispatcher
+from dhn.aggregator.state import ARBITRAGE_FEATURES, History, arbitrage_state, peak_state
+from dhn.bus.readings import Readings
 
 
 class AggregatorLogic:

@@ -48,10 +48,10 @@ import time
 import numpy as np
 from scipy.optimize import linprog
 
-from aggregator.controllers import QUARTERS_PER_DAY, DayContext
-from aggregator.costs import QUARTER_H, thermal_price_eur_mwh
-from aggregator.state import MEASURED_FEATURES
-from plant_sim.buildings import infiltration_factor, internal_gains_w
+from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext
+from dhn.aggregator.costs import QUARTER_H, thermal_price_eur_mwh
+from dhn.aggregator.state import MEASURED_FEATURES
+from dhn.plant_sim.buildings import infiltration_factor, internal_gains_w
 
 ROW_S = 900.0
 AIR, ENV, HEAT = 0, 1, 2

@@ -1,6 +1,6 @@
 """The swarm's aggregator node: the controller (setpoint each quarter) and the market (clearing each dispatch step).
 
-    python -m aggregator.node --connect tcp/127.0.0.1:7447 [run options] --result aggregator.pkl
+    python -m dhn.aggregator.node --connect tcp/127.0.0.1:7447 [run options] --result aggregator.pkl
 
 Per readings message k from the plant it makes exactly the calls launch.inprocess.run_arm makes
 into aggregator.logic.AggregatorLogic (end_quarter / end_day / begin_day / begin_quarter at the
@@ -21,13 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.bids import BidCurve
-from agents.tcl import valve_open
-from aggregator.journal import snapshot
-from common.bus import (BusError, Keys, Malformed, close_all, decode, encode, env_default, is_put, open_node_session,
+from dhn.agents.bids import BidCurve
+from dhn.agents.tcl import valve_open
+from dhn.aggregator.journal import snapshot
+from dhn.bus.protocol import (BusError, Keys, Malformed, close_all, decode, encode, env_default, is_put, open_node_session,
                         safe_callback)
-from common.readings import Readings
-from plant_sim.node import add_run_args, setup_node, write_result
+from dhn.bus.readings import Readings
+from dhn.plant_sim.node import add_run_args, setup_node, write_result
 
 log = logging.getLogger("dhn.aggregator")
 
@@ -118,7 +118,7 @@ class AggregatorNode:
         """(sum of the live concentrators' curves of step k, market bids in it, bids missing), waiting at most
         twice --bid-timeout (each concentrator waits --bid-timeout for its agents); at the first step also for
         the expected number of concentrators to come up."""
-        from aggregator.concentrator import concentrate
+        from dhn.aggregator.concentrator import concentrate
         with self.cond:
             if not self._conc_seen:
                 self.cond.wait_for(lambda: len(self.conc_alive) >= self.concentrators or self.stop.is_set(),
@@ -387,7 +387,7 @@ def run_identity(a) -> dict:
 
 def open_journal(a, logic):
     """(journal, logic, checkpoint): a new journal, or the logic restored from the journal's last step."""
-    from aggregator.journal import Journal, restore
+    from dhn.aggregator.journal import Journal, restore
     journal = Journal(a.journal, run_identity(a), resume=a.resume)
     if not a.resume:
         return journal, logic, None
@@ -409,7 +409,7 @@ def open_journal(a, logic):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m aggregator.node", description="swarm aggregator node")
+    ap = argparse.ArgumentParser(prog="python -m dhn.aggregator.node", description="swarm aggregator node")
     add_run_args(ap)
     ap.add_argument("--bid-timeout", type=float, default=env_default("BID_TIMEOUT", 5.0, float),
                     help="longest wait for a live agent's bid, s")
@@ -422,9 +422,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resume-at", type=int, default=None, metavar="STEP",
                     help="with --resume: go back to the state after dispatch step STEP (the plant's checkpoint)")
     a = ap.parse_args(argv)
-    from aggregator.logic import AggregatorLogic
-    from common.substation import SUBSTATION_MAX_FLOW_KG_S
-    from launch.simulate import make_controller
+    from dhn.aggregator.logic import AggregatorLogic
+    from dhn.substation import SUBSTATION_MAX_FLOW_KG_S
+    from dhn.launch.simulate import make_controller
     loaded, code = setup_node(a, "aggregator")
     if loaded is None:
         return code
@@ -438,7 +438,7 @@ def main(argv: list[str] | None = None) -> int:
         print("aggregator: error: --resume needs --journal", file=sys.stderr)
         return 2
     if a.journal is not None:
-        from aggregator.journal import JournalError
+        from dhn.aggregator.journal import JournalError
         try:
             journal, logic, resumed = open_journal(a, logic)
         except JournalError as e:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from common.physics import WATER_CP_J_KG_K
+from dhn.physics import WATER_CP_J_KG_K
 
 
 @dataclass

@@ -33,11 +33,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "experiments"))
 
-from aggregator.controllers import QUARTERS_PER_DAY, DefaultController  # noqa: E402
-from aggregator.costs import thermal_price_eur_mwh  # noqa: E402
-from aggregator.mpc import MpcController  # noqa: E402
-from plant_sim.data import load_inputs  # noqa: E402
-from plant_sim.scenario import build_scenario  # noqa: E402
+from dhn.aggregator.controllers import QUARTERS_PER_DAY, DefaultController  # noqa: E402
+from dhn.aggregator.costs import thermal_price_eur_mwh  # noqa: E402
+from dhn.aggregator.mpc import MpcController  # noqa: E402
+from dhn.plant_sim.data import load_inputs  # noqa: E402
+from dhn.plant_sim.scenario import build_scenario  # noqa: E402
 from replay_coldest import MatureGreedy, replay_day, warm_plant  # noqa: E402
 
 FULL_FIT_KWARGS = dict(strategy="full", n_iterations=QUARTERS_PER_DAY, horizon=QUARTERS_PER_DAY, time_feature=0,

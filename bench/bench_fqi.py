@@ -45,8 +45,8 @@ import numpy as np
 if __package__ in (None, ""):
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from aggregator.controllers import ARBITRAGE_FIT_KWARGS  # noqa: E402
-from aggregator.fqi import FittedQIteration  # noqa: E402
+from dhn.aggregator.controllers import ARBITRAGE_FIT_KWARGS  # noqa: E402
+from dhn.aggregator.fqi import FittedQIteration  # noqa: E402
 
 STEPS = 96
 DT_H = 0.25

@@ -34,8 +34,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from common.bus import free_tcp_port, wait_listening  # noqa: E402
-from launch.swarm import child_env  # noqa: E402
+from dhn.bus.protocol import free_tcp_port, wait_listening  # noqa: E402
+from dhn.launch.swarm import child_env  # noqa: E402
 
 
 def sh(*cmd: str) -> None:
@@ -152,31 +152,31 @@ def main() -> int:
     try:
         hosts.up()
         root_ep = f"tcp/127.0.0.1:{port}"
-        start("router-root", ["launch.router", "--listen", root_ep]
+        start("router-root", ["dhn.launch.router", "--listen", root_ep]
               + [x for h in range(a.hosts) for x in ("--listen", f"tcp/{hosts.root_ip(h)}:{port}")])
         assert wait_listening(root_ep, 20), "root router"
         for h, ns in enumerate(hosts.names):
-            start(f"router-h{h}", ["launch.router", "--listen", f"tcp/{hosts.ns_ip(h)}:{port}",
+            start(f"router-h{h}", ["dhn.launch.router", "--listen", f"tcp/{hosts.ns_ip(h)}:{port}",
                                    "--connect", f"tcp/{hosts.root_ip(h)}:{port}"], ns)
         time.sleep(1.0)
         how = ["--concentrators", str(a.hosts)] if a.valves == "award" else ["--apply", "agent"]
-        plant = start("plant", ["plant_sim.node", "--connect", root_ep, *run, *how,
+        plant = start("plant", ["dhn.plant_sim.node", "--connect", root_ep, *run, *how,
                                 "--start-timeout", "600", "--result", str(logs / "plant.pkl")])
-        agg = start("aggregator", ["aggregator.node", "--connect", root_ep, *run, "--concentrators", str(a.hosts),
-                                   "--result", str(logs / "aggregator.pkl")])
+        agg = start("aggregator", ["dhn.aggregator.node", "--connect", root_ep, *run, "--concentrators", str(a.hosts),
+                                   "--result", str(logs / "dhn.aggregator.pkl")])
         for h, ns in enumerate(hosts.names):
             ep = f"tcp/{hosts.ns_ip(h)}:{port}"
             ids = [i for b in per_host[h] for i in b]
             spec = ",".join(f"{b[0]}-{b[-1]}" for b in per_host[h])
-            start(f"concentrator-h{h}", ["aggregator.concentrator_node", "--connect", ep, "--prefix", prefix,
+            start(f"concentrator-h{h}", ["dhn.aggregator.concentrator_node", "--connect", ep, "--prefix", prefix,
                                          "--name", f"h{h}", "--buildings", spec, "--run-id", prefix], ns)
-            start(f"agents-h{h}", ["agents.node", "--connect", ep, "--prefix", prefix, "--count", str(k_per),
+            start(f"agents-h{h}", ["dhn.agents.node", "--connect", ep, "--prefix", prefix, "--count", str(k_per),
                                    "--processes", str(len(per_host[h])), "--want", spec, "--total", str(len(ids)),
                                    "--join-timeout", "600", "--run-id", prefix]
                   + (["--clearing-from", f"h{h}"] if a.valves == "agents" else ["--valve-confirm", a.confirm]), ns)
         if plant.wait(3600 * a.days) != 0 or agg.wait(120) != 0:
             raise RuntimeError(f"the run failed; logs in {logs}:\n"
-                               + (logs / "plant.log").read_text()[-2000:] + (logs / "aggregator.log").read_text()[-2000:])
+                               + (logs / "plant.log").read_text()[-2000:] + (logs / "dhn.aggregator.log").read_text()[-2000:])
         wall = time.monotonic() - t_wall
     finally:
         for p in procs:
@@ -189,12 +189,12 @@ def main() -> int:
                 p.kill()
         hosts.down()
     rec = pickle.loads((logs / "plant.pkl").read_bytes())
-    agg_rec = pickle.loads((logs / "aggregator.pkl").read_bytes())
+    agg_rec = pickle.loads((logs / "dhn.aggregator.pkl").read_bytes())
     cyc = np.asarray(rec["cycle_s"]) * 1000.0
-    from launch.inprocess import run_arm
-    from launch.simulate import make_controller
-    from plant_sim.catalog import load_data_and_scenario
-    from plant_sim.plant import Plant
+    from dhn.launch.inprocess import run_arm
+    from dhn.launch.simulate import make_controller
+    from dhn.plant_sim.catalog import load_data_and_scenario
+    from dhn.plant_sim.plant import Plant
     inputs, scenario = load_data_and_scenario(a.data if a.data is not None and a.data.is_dir() else None,
                                               a.scenario, None if a.scenario else n)
     ref = run_arm(Plant(scenario, inputs, inputs.row_of(dt.date(2014, 1, 1)), seed=0),

@@ -25,11 +25,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.thermostat import Hysteresis  # noqa: E402
-from plant_sim.catalog import pipe_types_from_catalog  # noqa: E402
-from plant_sim.data import load_inputs, load_pipe_catalog  # noqa: E402
-from plant_sim.plant import Plant  # noqa: E402
-from plant_sim.scenario import build_scenario  # noqa: E402
+from dhn.agents.thermostat import Hysteresis  # noqa: E402
+from dhn.plant_sim.catalog import pipe_types_from_catalog  # noqa: E402
+from dhn.plant_sim.data import load_inputs, load_pipe_catalog  # noqa: E402
+from dhn.plant_sim.plant import Plant  # noqa: E402
+from dhn.plant_sim.scenario import build_scenario  # noqa: E402
 
 
 def run(n: int, days: int, data: Path | None, dt_s: float = 60.0) -> dict:
@@ -52,10 +52,10 @@ def run(n: int, days: int, data: Path | None, dt_s: float = 60.0) -> dict:
 
 def run_generated(n: int, days: int, data: Path, seed: int = 0) -> dict:
     """One generated network of n buildings: write it, load it back, run the default controller in-process."""
-    from aggregator.controllers import DefaultController
-    from launch.inprocess import run_arm
-    from plant_sim.generator import network_stats, radial_network_doc
-    from plant_sim.scenario import load_scenario, scenario_from_dict, scenario_to_toml
+    from dhn.aggregator.controllers import DefaultController
+    from dhn.launch.inprocess import run_arm
+    from dhn.plant_sim.generator import network_stats, radial_network_doc
+    from dhn.plant_sim.scenario import load_scenario, scenario_from_dict, scenario_to_toml
     types = pipe_types_from_catalog(load_pipe_catalog(data / "pipe_catalog_twin.csv"))
     t0 = time.perf_counter()
     doc = radial_network_doc(n, types, seed=seed)

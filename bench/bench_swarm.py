@@ -31,8 +31,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 
-ROLES = {"agents": b"agents.node", "plant": b"plant_sim.node", "aggregator": b"aggregator.node",
-         "router": b"launch.router"}
+ROLES = {"agents": b"dhn.agents.node", "plant": b"dhn.plant_sim.node", "aggregator": b"dhn.aggregator.node",
+         "router": b"dhn.launch.router"}
 """The swarm's processes by role, told apart by their command lines (all carry the run's prefix)."""
 
 
@@ -97,13 +97,13 @@ def main() -> int:
     ap.add_argument("--valve-confirm", default="every", choices=("every", "change"))
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON line too")
     a = ap.parse_args()
-    from common.bus import Keys, free_tcp_port, open_session, wait_listening
-    from launch.swarm import child_env
+    from dhn.bus.protocol import Keys, free_tcp_port, open_session, wait_listening
+    from dhn.launch.swarm import child_env
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = f"bench{uuid.uuid4().hex[:8]}"
     marker = prefix.encode()
     env = child_env()
-    router = subprocess.Popen([sys.executable, "-m", "launch.router", "--listen", ep, "--run-id", prefix], cwd=REPO,
+    router = subprocess.Popen([sys.executable, "-m", "dhn.launch.router", "--listen", ep, "--run-id", prefix], cwd=REPO,
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     out = Path(tempfile.mkdtemp(prefix="bench-swarm-"))
     try:
@@ -121,7 +121,7 @@ def main() -> int:
         sub = s.declare_subscriber(Keys(prefix).readings, on_readings)
         load0 = os.getloadavg()
         t0 = time.monotonic()
-        p = subprocess.Popen([sys.executable, "-m", "launch", "swarm", "--router", ep, "--prefix", prefix,
+        p = subprocess.Popen([sys.executable, "-m", "dhn", "swarm", "--router", ep, "--prefix", prefix,
                               "--controller", a.controller, "--days", str(a.days), "--buildings", str(a.buildings),
                               "--agents-per-process", str(a.agents_per_process), "--apply", a.apply,
                               "--spawn", a.spawn, "--valve-timing", a.valve_timing,
@@ -131,7 +131,7 @@ def main() -> int:
         startup = t_first[0] - t0 if t_first else float("nan")
         time.sleep(3.0)
         procs = _procs(marker)
-        agents = [pid for pid, c in procs if b"agents.node" in c]
+        agents = [pid for pid, c in procs if b"dhn.agents.node" in c]
         # forked agent processes share the supervisor's command line: they are the ones whose parent is one too
         ppid = {}
         for pid in agents:

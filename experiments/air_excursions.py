@@ -22,9 +22,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.pool import AgentPool  # noqa: E402
-from plant_sim.catalog import load_data_and_scenario  # noqa: E402
-from plant_sim.plant import Plant  # noqa: E402
+from dhn.agents.pool import AgentPool  # noqa: E402
+from dhn.plant_sim.catalog import load_data_and_scenario  # noqa: E402
+from dhn.plant_sim.plant import Plant  # noqa: E402
 
 PASSIVE_AFTER_MIN = 60.0
 """A building whose valve has been closed this long holds no emitter heat: only passive gains act."""

@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from plant_sim.data import load_building_params  # noqa: E402
+from dhn.plant_sim.data import load_building_params  # noqa: E402
 
 COLUMN = "SFH_D_4_2zone_REF2"
 DESIGN_KW = 9.8

@@ -18,8 +18,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from plant_sim import price_model  # noqa: E402
-from plant_sim.data import DEFAULT_PRICE_SEED, read_price_csv  # noqa: E402
+from dhn.plant_sim import price_model  # noqa: E402
+from dhn.plant_sim.data import DEFAULT_PRICE_SEED, read_price_csv  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "plant_sim" / "default_data" / price_model.DEFAULT_JSON
 

@@ -22,13 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from aggregator.controllers import (ARBITRAGE_TAU0, QUARTERS_PER_DAY, DefaultController, FqiArbitrage,
+from dhn.aggregator.controllers import (ARBITRAGE_TAU0, QUARTERS_PER_DAY, DefaultController, FqiArbitrage,
                                     fit_arbitrage_q)
-from aggregator.costs import quarter_cost_eur
-from aggregator.exploration import harmonic_temperature
-from aggregator.fqi import FittedQIteration
-from dhn_gym.env import DhnArbitrageEnv
-from launch.inprocess import run_arm
+from dhn.aggregator.costs import quarter_cost_eur
+from dhn.aggregator.exploration import harmonic_temperature
+from dhn.aggregator.fqi import FittedQIteration
+from dhn.gym.env import DhnArbitrageEnv
+from dhn.launch.inprocess import run_arm
 
 
 class EnvFqiAgent:

@@ -10,9 +10,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from plant_sim.catalog import pipe_types_from_catalog  # noqa: E402
-from plant_sim.data import load_pipe_catalog  # noqa: E402
-from plant_sim.scenario import DEFAULT_SCENARIO_PATH, paper_scenario_doc, scenario_to_toml  # noqa: E402
+from dhn.plant_sim.catalog import pipe_types_from_catalog  # noqa: E402
+from dhn.plant_sim.data import load_pipe_catalog  # noqa: E402
+from dhn.plant_sim.scenario import DEFAULT_SCENARIO_PATH, paper_scenario_doc, scenario_to_toml  # noqa: E402
 
 
 def main(catalog_csv: str) -> None:

@@ -88,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     pf.add_argument("--out", type=Path, required=True)
     pf.add_argument("--strategy", choices=("backward", "full"), default="backward")
     pf.add_argument("--seed", type=int, default=0)
-    from launch.scenario_cli import add_scenario_parser
+    from dhn.launch.scenario_cli import add_scenario_parser
     add_scenario_parser(sub)
     return ap
 
@@ -99,7 +99,7 @@ def _fail(msg: str) -> int:
 
 
 def cmd_simulate(a) -> int:
-    from launch.simulate import RunConfig, simulate
+    from dhn.launch.simulate import RunConfig, simulate
     cfg = RunConfig(controller=a.controller, objective=a.objective, days=a.days, start=a.start, out=a.out,
                     buildings=a.buildings, seed=a.seed, data=a.data, scenario=a.scenario, plant_dt_s=a.plant_dt,
                     dispatch_dt_s=a.dispatch_dt, progress=not a.quiet, mpc=not a.no_mpc)
@@ -113,27 +113,27 @@ def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if a.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
-    from launch.simulate import InputError
-    from plant_sim.data import DataError
-    from plant_sim.scenario import ScenarioError
+    from dhn.launch.simulate import InputError
+    from dhn.plant_sim.data import DataError
+    from dhn.plant_sim.scenario import ScenarioError
     try:
         if a.cmd == "simulate":
             return cmd_simulate(a)
         if a.cmd == "policy":
-            from launch.policy_cli import cmd_policy_fit
+            from dhn.launch.policy_cli import cmd_policy_fit
             return cmd_policy_fit(a)
         if a.cmd == "report":
-            from launch.report import cmd_report
+            from dhn.launch.report import cmd_report
             return cmd_report(a)
         if a.cmd == "swarm":
-            from launch.swarm import cmd_swarm
+            from dhn.launch.swarm import cmd_swarm
             return cmd_swarm(a)
         if a.cmd == "monitor":
-            from launch.monitor import cmd_monitor
+            from dhn.launch.monitor import cmd_monitor
             if a.zenoh_config is not None:   # common.bus.open_session reads it
                 import os
 
-                from common.bus import ZENOH_CONFIG_ENV, ConfigError, session_config
+                from dhn.bus.protocol import ZENOH_CONFIG_ENV, ConfigError, session_config
                 try:
                     session_config(config_file=a.zenoh_config)
                 except ConfigError as e:
@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
                 os.environ[ZENOH_CONFIG_ENV] = str(a.zenoh_config)
             return cmd_monitor(a)
         if a.cmd == "scenario":
-            from launch.scenario_cli import cmd_scenario
+            from dhn.launch.scenario_cli import cmd_scenario
             return cmd_scenario(a)
     except (DataError, ScenarioError, InputError) as e:
         return _fail(str(e))

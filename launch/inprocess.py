@@ -10,12 +10,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.pool import AgentPool
-from aggregator.controllers import QUARTERS_PER_DAY
-from aggregator.logic import AggregatorLogic
-from common.progress import Progress
-from plant_sim.plant import Plant
-from plant_sim.recorder import QuarterRecorder
+from dhn.agents.pool import AgentPool
+from dhn.aggregator.controllers import QUARTERS_PER_DAY
+from dhn.aggregator.logic import AggregatorLogic
+from dhn.progress import Progress
+from dhn.plant_sim.plant import Plant
+from dhn.plant_sim.recorder import QuarterRecorder
 
 
 @dataclass
@@ -88,5 +88,5 @@ def run_arm(plant: Plant, controller, days: int, dispatch_dt_s: float = 60.0,
 
 def max_flow_target_kg_s(plant: Plant) -> float:
     """Upper clamp of the PI's flow target: twice every substation's largest flow."""
-    from common.substation import SUBSTATION_MAX_FLOW_KG_S
+    from dhn.substation import SUBSTATION_MAX_FLOW_KG_S
     return 2.0 * SUBSTATION_MAX_FLOW_KG_S * plant.b.n

@@ -12,7 +12,7 @@ import sys
 import threading
 import time
 
-from common.bus import BusError, Keys, Malformed, decode, is_put, open_session, safe_callback
+from dhn.bus.protocol import BusError, Keys, Malformed, decode, is_put, open_session, safe_callback
 
 
 class MonitorState:

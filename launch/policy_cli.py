@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from aggregator.controllers import ARBITRAGE_FIT_KWARGS, PEAK_FIT_KWARGS, QUARTERS_PER_DAY
-from aggregator.fqi import FittedQIteration
-from aggregator.state import PEAK_FEATURES
-from launch.simulate import InputError
+from dhn.aggregator.controllers import ARBITRAGE_FIT_KWARGS, PEAK_FIT_KWARGS, QUARTERS_PER_DAY
+from dhn.aggregator.fqi import FittedQIteration
+from dhn.aggregator.state import PEAK_FEATURES
+from dhn.launch.simulate import InputError
 
 REQUIRED = ("x", "u", "c", "x_next", "day", "feature_names")
 

@@ -305,8 +305,8 @@ def load_run(run_dir: Path) -> RunData:
 # ---------------------------------------------------------------------------- policy fits
 def fit_peak_policy(run: RunData, n_grid: int = 41):
     """Greedy daily setpoint of an FQI policy fitted on the run's tuples over a state grid."""
-    from aggregator.controllers import PEAK_FIT_KWARGS
-    from aggregator.fqi import FittedQIteration
+    from dhn.aggregator.controllers import PEAK_FIT_KWARGS
+    from dhn.aggregator.fqi import FittedQIteration
     t = run.tuples
     x, u, c, xn = (np.asarray(t[k], float) for k in ("x", "u", "c", "x_next"))
     ok = np.all(np.isfinite(x), axis=1) & np.isfinite(u) & np.isfinite(c) & np.all(np.isfinite(xn), axis=1)
@@ -328,8 +328,8 @@ def fit_peak_policy(run: RunData, n_grid: int = 41):
 def fit_arbitrage_policy(run: RunData, day: int, n_air: int = 41):
     """Greedy action of an FQI policy fitted on the run's tuples (costs priced at `day`'s heat price,
     as the controller does each morning) over (quarter-hour, mean air temp), other features at median."""
-    from aggregator.controllers import ARBITRAGE_FIT_KWARGS, fit_arbitrage_q
-    from aggregator.fqi import FittedQIteration
+    from dhn.aggregator.controllers import ARBITRAGE_FIT_KWARGS, fit_arbitrage_q
+    from dhn.aggregator.fqi import FittedQIteration
     t = run.tuples
     x, u, xn = (np.asarray(t[k], float) for k in ("x", "u", "x_next"))
     if x.ndim != 2 or x.shape[1] < 2 or x.shape[0] == 0:
@@ -520,7 +520,7 @@ def render_report(run_dir: Path, day: int | None = None, out=None, err=None) -> 
     """Render the figures and report.md; return the exit code (raises ReportInputError)."""
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
-    from launch import figures as F
+    from dhn.launch import figures as F
 
     run = load_run(Path(run_dir))
     figdir = run.run_dir / "figures"

@@ -1,4 +1,4 @@
-"""A zenoh router in a Python process: `python -m launch.router --listen tcp/127.0.0.1:7447 [--config FILE]`.
+"""A zenoh router in a Python process: `python -m dhn.launch.router --listen tcp/127.0.0.1:7447 [--config FILE]`.
 
 zenoh's own router mode (a session opened with mode "router"), so the swarm needs nothing besides
 the eclipse-zenoh wheel; the `eclipse/zenoh` container image (zenohd) does the same job in
@@ -15,14 +15,14 @@ import signal
 import sys
 import threading
 
-from common.bus import (DEFAULT_ENDPOINT, ConfigError, env_default, prepare_runtime, session_config,
+from dhn.bus.protocol import (DEFAULT_ENDPOINT, ConfigError, env_default, prepare_runtime, session_config,
                         zenoh_error_text)
 
 log = logging.getLogger("dhn.router")
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m launch.router", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m dhn.launch.router", description=__doc__.splitlines()[0])
     ap.add_argument("--listen", action="append", default=None,
                     help=f"endpoint to listen on (repeatable; default $DHN_LISTEN or {DEFAULT_ENDPOINT})")
     ap.add_argument("--connect", action="append", default=None,

@@ -8,14 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-from aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage, FqiPeak, RandomController
-from aggregator.costs import thermal_price_eur_mwh
-from common.progress import Progress
-from launch.inprocess import ArmResult, run_arm
-from launch.summary import daily_rows, write_run
-from plant_sim.catalog import load_data_and_scenario
-from plant_sim.plant import Plant
-from plant_sim.scenario import Scenario
+from dhn.aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage, FqiPeak, RandomController
+from dhn.aggregator.costs import thermal_price_eur_mwh
+from dhn.progress import Progress
+from dhn.launch.inprocess import ArmResult, run_arm
+from dhn.launch.summary import daily_rows, write_run
+from dhn.plant_sim.catalog import load_data_and_scenario
+from dhn.plant_sim.plant import Plant
+from dhn.plant_sim.scenario import Scenario
 
 CONTROL_DT_S = 900
 
@@ -77,7 +77,7 @@ def simulate_arm(name: str, cfg: RunConfig, scenario: Scenario, inputs, start_ro
     """One arm in-process on a fresh plant: (its results, its controller); "mpc" is the perfect-foresight MPC."""
     plant = Plant(scenario, inputs, start_row, seed=cfg.seed, dt_s=cfg.plant_dt_s)
     if name == "mpc":
-        from aggregator.mpc import MpcController
+        from dhn.aggregator.mpc import MpcController
         ctl = MpcController.for_plant(plant, inputs)
     else:
         ctl = make_controller(name, cfg.objective, scenario, cfg.seed)

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from aggregator.controllers import QUARTERS_PER_DAY
-from aggregator.costs import arbitrage_lower_bound_eur, metric_m, quarter_cost_eur
+from dhn.aggregator.controllers import QUARTERS_PER_DAY
+from dhn.aggregator.costs import arbitrage_lower_bound_eur, metric_m, quarter_cost_eur
 
 DAILY_KEYS = ("day", "date", "heat_mwh", "cost_eur", "peak_kw", "baseline_cost_eur", "baseline_peak_kw",
               "baseline_comfort_violation_kh", "mpc_cost_eur", "tracking_rmse_kw", "lower_bound_eur", "metric_M",

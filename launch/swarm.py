@@ -27,7 +27,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.bus import ZENOH_CONFIG_ENV
+from dhn.bus.protocol import ZENOH_CONFIG_ENV
 
 REPO = Path(__file__).resolve().parents[1]
 log = logging.getLogger("dhn.swarm")
@@ -133,7 +133,7 @@ def _wait(p: subprocess.Popen, timeout: float) -> None:
 
 
 def _port_in_use(endpoint: str) -> bool:
-    from common.bus import endpoint_host_port
+    from dhn.bus.protocol import endpoint_host_port
     host, port = endpoint_host_port(endpoint)
     with socket.socket() as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -158,7 +158,7 @@ def _run_args(cfg) -> list[str]:
 
 
 def child_env() -> dict:
-    from common.bus import SINGLE_THREAD_RUNTIME
+    from dhn.bus.protocol import SINGLE_THREAD_RUNTIME
     env = os.environ.copy()
     env.setdefault("ZENOH_RUNTIME", SINGLE_THREAD_RUNTIME)
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -197,7 +197,7 @@ class ZenohConfigs:
 
 def parse_zenoh_config_options(values: list[str] | None) -> dict[str, str]:
     """--zenoh-config [ROLE=]FILE (repeatable) -> {role or "": file}; InputError naming the option."""
-    from launch.simulate import InputError
+    from dhn.launch.simulate import InputError
     out: dict[str, str] = {}
     for v in values or []:
         role, sep, path = v.partition("=")
@@ -213,8 +213,8 @@ def parse_zenoh_config_options(values: list[str] | None) -> dict[str, str]:
 
 def user_zenoh_configs(opt: SwarmOptions, n_proc: int) -> ZenohConfigs:
     """The configs of --zenoh-config (with --router), each checked to load as a zenoh config; InputError."""
-    from common.bus import ConfigError, session_config
-    from launch.simulate import InputError
+    from dhn.bus.protocol import ConfigError, session_config
+    from dhn.launch.simulate import InputError
     roles = dict(opt.zenoh_config)
     if not roles:
         return ZenohConfigs("none", agents=[None] * n_proc)
@@ -242,7 +242,7 @@ def user_zenoh_configs(opt: SwarmOptions, n_proc: int) -> ZenohConfigs:
 
 def generated_zenoh_configs(opt: SwarmOptions, workdir: Path, n_buildings: int) -> ZenohConfigs:
     """Fresh credentials and the router's ACL for a local router (common/security.py), in workdir/zenoh."""
-    from common import security
+    from dhn.bus import security
     c = security.generate(workdir / "zenoh", opt.prefix, n_buildings, opt.agents_per_process,
                           concentrators=[name for name, _ in concentrator_groups(n_buildings, opt)])
     return ZenohConfigs("usrpwd+acl", agents=[str(f) for f in c.agents], agents_pattern=c.agents_pattern,
@@ -252,7 +252,7 @@ def generated_zenoh_configs(opt: SwarmOptions, workdir: Path, n_buildings: int) 
 
 def concentrator_groups(n_buildings: int, opt: SwarmOptions) -> list[tuple[str, list[int]]]:
     """(name, building ids) of each concentrator: consecutive agent processes' buildings, split evenly."""
-    from common.security import agent_ids
+    from dhn.bus.security import agent_ids
     if opt.concentrators <= 0:
         return []
     procs = agent_ids(n_buildings, opt.agents_per_process)
@@ -265,9 +265,9 @@ def concentrator_groups(n_buildings: int, opt: SwarmOptions) -> list[tuple[str, 
 def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = False) -> tuple[dict, dict, dict]:
     """Run the swarm arm (or continue it from its folder's records); returns (plant records, aggregator
     records, info)."""
-    from common.bus import wait_listening
-    from common.security import agent_ids, format_ids
-    from plant_sim.checkpoint import latest_step
+    from dhn.bus.protocol import wait_listening
+    from dhn.bus.security import agent_ids, format_ids
+    from dhn.plant_sim.checkpoint import latest_step
     py = sys.executable
     k = opt.agents_per_process
     n_proc = math.ceil(n_buildings / k)
@@ -294,7 +294,7 @@ def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = Fal
         if opt.router is None:
             if _port_in_use(endpoint):
                 raise SwarmError(f"--listen: {endpoint} is already in use (another router? join it with --router)")
-            ps.spawn("router", [py, "-m", "launch.router", "--listen", endpoint, "--run-id", run_id]
+            ps.spawn("router", [py, "-m", "dhn.launch.router", "--listen", endpoint, "--run-id", run_id]
                      + (["--config", zc.router] if zc.router else []))
             if not wait_listening(endpoint, 20.0):
                 raise SwarmError(f"the zenoh router did not come up on {endpoint}:\n{ps.log_tail('router')}")
@@ -303,18 +303,18 @@ def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = Fal
                          "--prefix %s --zenoh-config %s", endpoint, opt.prefix, zc.monitor)
         common = ["--connect", endpoint, "--prefix", opt.prefix, "--run-id", run_id] + _run_args(cfg)
         v = ["-v"] if opt.verbose else []
-        ps.spawn("plant", [py, "-m", "plant_sim.node", *common, "--realtime", repr(float(opt.realtime)),
+        ps.spawn("plant", [py, "-m", "dhn.plant_sim.node", *common, "--realtime", repr(float(opt.realtime)),
                            "--apply", opt.apply, "--agent-timeout", repr(opt.agent_timeout_s),
                            "--start-timeout", repr(opt.start_timeout_s), "--result", str(workdir / "plant.pkl"),
                            "--aggregator-grace", repr(float(opt.aggregator_grace_s)),
                            "--checkpoint", str(plant_checkpoint_path(cfg.out))] + (["--resume"] if resume else [])
                  + (["--concentrators", str(opt.concentrators)] if opt.concentrators and opt.apply == "award" else [])
                  + (["--progress"] if cfg.progress else []) + v, env=zc.env("plant"))
-        agg_argv = [py, "-m", "aggregator.node", *common, "--bid-timeout", repr(opt.bid_timeout_s),
-                    "--result", str(workdir / "aggregator.pkl"), "--journal", str(journal_path(cfg.out))] + v \
+        agg_argv = [py, "-m", "dhn.aggregator.node", *common, "--bid-timeout", repr(opt.bid_timeout_s),
+                    "--result", str(workdir / "dhn.aggregator.pkl"), "--journal", str(journal_path(cfg.out))] + v \
             + (["--concentrators", str(opt.concentrators)] if opt.concentrators else [])
         for name, ids in concentrator_groups(n_buildings, opt):
-            ps.spawn(f"concentrator-{name}", [py, "-m", "aggregator.concentrator_node", "--connect", endpoint,
+            ps.spawn(f"concentrator-{name}", [py, "-m", "dhn.aggregator.concentrator_node", "--connect", endpoint,
                                                "--prefix", opt.prefix, "--name", name, "--buildings", format_ids(ids),
                                                "--bid-timeout", repr(opt.bid_timeout_s), "--run-id", run_id] + v,
                      env=zc.env(f"concentrator-{name}"))
@@ -335,13 +335,13 @@ def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = Fal
         # with credentials each agent process asks for its own ids (process j: j*k ..), the ones its user covers
         ids = agent_ids(n_buildings, k)
         if opt.spawn == "fork":
-            ps.spawn("agents", [py, "-m", "agents.node", *agent_args, "--count", str(k), "--processes", str(n_proc),
+            ps.spawn("agents", [py, "-m", "dhn.agents.node", *agent_args, "--count", str(k), "--processes", str(n_proc),
                                 "--total", str(n_buildings)]
                      + (["--want", f"0-{n_buildings - 1}"] if zc.want else [])
                      + (["--zenoh-config", zc.agents_pattern] if zc.agents_pattern else []))
         else:
             for j in range(n_proc):
-                ps.spawn(f"agents-{j}", [py, "-m", "agents.node", *agent_args, "--count", str(len(ids[j]))]
+                ps.spawn(f"agents-{j}", [py, "-m", "dhn.agents.node", *agent_args, "--count", str(len(ids[j]))]
                          + (["--want", format_ids(ids[j])] if zc.want else [])
                          + (["--zenoh-config", zc.agents[j]] if zc.agents[j] else []))
         procs = {name: p for name, p, _ in ps.procs}
@@ -372,7 +372,7 @@ def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = Fal
         info["run_wall_s"] = time.monotonic() - t_start
         with open(workdir / "plant.pkl", "rb") as f:
             plant_rec = pickle.load(f)
-        with open(workdir / "aggregator.pkl", "rb") as f:
+        with open(workdir / "dhn.aggregator.pkl", "rb") as f:
             agg_rec = pickle.load(f)
         agent_rcs = [p.poll() for name, p, _ in ps.procs if name.startswith("agents")]
         ok = True
@@ -430,12 +430,12 @@ def swarm(cfg, opt: SwarmOptions, resume: bool = False) -> dict:
     """`dhn swarm`: run, write the run folder, return the summary (the same keys as launch.simulate.simulate)."""
     import numpy as np
 
-    from aggregator.controllers import QUARTERS_PER_DAY
-    from aggregator.costs import thermal_price_eur_mwh
-    from common.progress import Progress
-    from launch.inprocess import ArmResult
-    from launch.simulate import InputError, arm_names, make_controller, prepare, run_summary, simulate_arm
-    from launch.summary import daily_rows, write_run
+    from dhn.aggregator.controllers import QUARTERS_PER_DAY
+    from dhn.aggregator.costs import thermal_price_eur_mwh
+    from dhn.progress import Progress
+    from dhn.launch.inprocess import ArmResult
+    from dhn.launch.simulate import InputError, arm_names, make_controller, prepare, run_summary, simulate_arm
+    from dhn.launch.summary import daily_rows, write_run
 
     t0 = time.monotonic()
     if opt.agents_per_process < 1:
@@ -530,7 +530,7 @@ def load_run_file(run_dir: Path, progress: bool):
     import datetime as dt
     import json
 
-    from launch.simulate import InputError, RunConfig
+    from dhn.launch.simulate import InputError, RunConfig
     path = Path(run_dir) / RUN_FILE
     try:
         doc = json.loads(path.read_text())
@@ -552,7 +552,7 @@ def load_run_file(run_dir: Path, progress: bool):
 
 
 def cmd_swarm(a) -> int:
-    from launch.simulate import InputError, RunConfig
+    from dhn.launch.simulate import InputError, RunConfig
     if a.resume is not None:
         try:
             cfg, opt = load_run_file(a.resume, progress=not a.quiet)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from common.physics import DESIGN_INDOOR_C, DESIGN_OUTDOOR_C
+from dhn.physics import DESIGN_INDOOR_C, DESIGN_OUTDOOR_C
 
 REFERENCE_WIND_M_S = 4.0
 WIND_INFILTRATION_SLOPE_PER_M_S = 0.125

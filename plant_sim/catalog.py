@@ -1,7 +1,7 @@
 """Turn a loaded pipe catalog (plant_sim.data.PipeCatalog) into scenario pipe types."""
 from __future__ import annotations
 
-from plant_sim.scenario import PipeType
+from dhn.plant_sim.scenario import PipeType
 
 
 def pipe_types_from_catalog(cat) -> list[PipeType]:
@@ -16,8 +16,8 @@ def pipe_types_from_catalog(cat) -> list[PipeType]:
 def load_data_and_scenario(data_dir, scenario_file, n_buildings):
     """The inputs and scenario of a run: data from `data_dir` (or the embedded default), the scenario
     file, or the paper's layout re-sized from `data_dir`'s pipe catalog when it has one."""
-    from plant_sim.data import load_inputs, load_pipe_catalog
-    from plant_sim.scenario import build_scenario
+    from dhn.plant_sim.data import load_inputs, load_pipe_catalog
+    from dhn.plant_sim.scenario import build_scenario
     inputs = load_inputs(data_dir)
     catalog = None
     if data_dir is not None and (data_dir / "pipe_catalog_twin.csv").exists():

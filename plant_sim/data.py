@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from plant_sim import price_model, solar
+from dhn.plant_sim import price_model, solar
 
 FloatArray = NDArray[np.float64]
 

@@ -67,10 +67,10 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from common.physics import DESIGN_OUTDOOR_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3, WATER_KIN_VISCOSITY_M2_S
-from common.substation import HEATING_CURVE_DESIGN_C, SUBSTATION_MAX_FLOW_KG_S, SUBSTATION_OVERSIZE, open_flow_kg_s
-from plant_sim.buildings import STANDARD_BUILDING, sample_buildings
-from plant_sim.scenario import Chp, PipeType, ScenarioError, design_flow_kg_s, size_pipe
+from dhn.physics import DESIGN_OUTDOOR_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3, WATER_KIN_VISCOSITY_M2_S
+from dhn.substation import HEATING_CURVE_DESIGN_C, SUBSTATION_MAX_FLOW_KG_S, SUBSTATION_OVERSIZE, open_flow_kg_s
+from dhn.plant_sim.buildings import STANDARD_BUILDING, sample_buildings
+from dhn.plant_sim.scenario import Chp, PipeType, ScenarioError, design_flow_kg_s, size_pipe
 
 CHP_KW_PER_BUILDING = 11.0
 """Thermal capacity of the CHP per building, kW (the paper's 1100 kW for 100; as paper_scenario_doc)."""
@@ -341,7 +341,7 @@ def _fit_pump_head(kinds: list, parent: np.ndarray, length: np.ndarray, flow: np
 
 def network_stats(doc: dict, simultaneous: bool = True) -> dict:
     """Trench length, DN range, design velocities and pump head of a generated document (for reports)."""
-    from plant_sim.scenario import scenario_from_dict
+    from dhn.plant_sim.scenario import scenario_from_dict
     sc = scenario_from_dict(doc, doc.get("scenario", {}).get("name", "<generated>"))
     n = sc.n_buildings
     fm = flow_model(sc.chp)

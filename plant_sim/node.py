@@ -1,6 +1,6 @@
 """The swarm's plant node: steps the plant on the simulated clock and publishes its sensors.
 
-    python -m plant_sim.node --connect tcp/127.0.0.1:7447 [run options] --result plant.pkl
+    python -m dhn.plant_sim.node --connect tcp/127.0.0.1:7447 [run options] --result plant.pkl
 
 Lockstep (docs/PROTOCOL.md): for each dispatch step k the node publishes one readings message,
 then waits until every live participant has acted on k (the aggregator's clearing for k, or the
@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from common.bus import (DEFAULT_ENDPOINT, DEFAULT_PREFIX, MAX_STEP, BusError, Keys, Malformed, close_all, decode,
+from dhn.bus.protocol import (DEFAULT_ENDPOINT, DEFAULT_PREFIX, MAX_STEP, BusError, Keys, Malformed, close_all, decode,
                         encode, env_default, is_put, open_node_session, safe_callback)
-from common.security import parse_ids
+from dhn.bus.security import parse_ids
 
 log = logging.getLogger("dhn.plant")
 QUARTERS_PER_DAY = 96
@@ -61,7 +61,7 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
 
 def load_run(a):
     """(inputs, scenario, start_row) as launch.simulate.prepare loads them (the launcher validated them)."""
-    from plant_sim.catalog import load_data_and_scenario
+    from dhn.plant_sim.catalog import load_data_and_scenario
     inputs, scenario = load_data_and_scenario(a.data, a.scenario, a.buildings)
     start_row = inputs.row_of(a.start)
     if inputs.days_available(a.start) < a.days:
@@ -99,7 +99,7 @@ class PlantNode:
                  start: dt.date, realtime: float = 0.0, apply: str = "award", start_timeout_s: float = 300.0,
                  agent_timeout_s: float = 5.0, aggregator_timeout_s: float = 900.0, progress: bool = False,
                  aggregator_grace_s: float = 0.0, concentrators: int = 0):
-        from agents.thermostat import Hysteresis
+        from dhn.agents.thermostat import Hysteresis
         self.s = session
         self.keys = keys
         self.plant = plant
@@ -493,7 +493,7 @@ class PlantNode:
 
     def run(self) -> dict:
         """The whole run (the loop of launch.inprocess.run_arm); returns this node's records."""
-        from plant_sim.recorder import QuarterRecorder
+        from dhn.plant_sim.recorder import QuarterRecorder
         p = self.plant
         ppd = int(round(self.dispatch_dt_s / p.dt_s))
         if ppd < 1 or abs(ppd * p.dt_s - self.dispatch_dt_s) > 1e-9:
@@ -580,7 +580,7 @@ class PlantNode:
              "cleared_priority", "k", "cycle_s", "step_s", "wait_s", "wake_s")
 
     def _state(self, next_quarter: int, wall_s: float) -> dict:
-        from plant_sim.checkpoint import plant_state
+        from dhn.plant_sim.checkpoint import plant_state
         st = {name: getattr(self, name) for name in self.STATE}
         st.update(plant=plant_state(self.plant), next_quarter=next_quarter, wall_s=wall_s)
         return st
@@ -598,7 +598,7 @@ class PlantNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m plant_sim.node", description="swarm plant node")
+    ap = argparse.ArgumentParser(prog="python -m dhn.plant_sim.node", description="swarm plant node")
     add_run_args(ap)
     ap.add_argument("--realtime", type=float, default=env_default("REALTIME", 0.0, float),
                     help="simulated seconds per wall second (0: as fast as the slowest participant)")
@@ -617,7 +617,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="save the plant's state here at every quarter end (SQLite, plant_sim/checkpoint.py)")
     ap.add_argument("--resume", action="store_true", help="continue from the newest state in --checkpoint")
     a = ap.parse_args(argv)
-    from plant_sim.plant import Plant
+    from dhn.plant_sim.plant import Plant
     loaded, code = setup_node(a, "plant")
     if loaded is None:
         return code
@@ -634,7 +634,7 @@ def main(argv: list[str] | None = None) -> int:
         print("plant: error: --resume needs --checkpoint", file=sys.stderr)
         return 2
     if a.checkpoint is not None:
-        from plant_sim.checkpoint import CheckpointError, PlantCheckpoints
+        from dhn.plant_sim.checkpoint import CheckpointError, PlantCheckpoints
         try:
             node.checkpoints = PlantCheckpoints(a.checkpoint, resume=a.resume)
             latest = node.checkpoints.latest() if a.resume else None

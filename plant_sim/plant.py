@@ -11,12 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.physics import COMFORT_MAX_C, COMFORT_MIN_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
-from common.readings import Readings
-from common.substation import open_flow_kg_s
-from plant_sim import kernel
-from plant_sim.buildings import BuildingArrays, infiltration_factor, internal_gains_w, sample_buildings
-from plant_sim.scenario import Scenario
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
+from dhn.bus.readings import Readings
+from dhn.substation import open_flow_kg_s
+from dhn.plant_sim import kernel
+from dhn.plant_sim.buildings import BuildingArrays, infiltration_factor, internal_gains_w, sample_buildings
+from dhn.plant_sim.scenario import Scenario
 
 PARCELS_PER_PIPE = 96
 INITIAL_RETURN_C = 35.0

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.physics import COMFORT_MAX_C, COMFORT_MIN_C
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
 
 QUARTERS_PER_DAY = 96
 SERIES = ("chp_kw", "setpoint_kw", "mean_air_c", "min_air_c", "max_air_c", "violation_kh", "pipe_loss_kwh",

@@ -14,9 +14,9 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from common.physics import DESIGN_OUTDOOR_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
-from common.substation import HEATING_CURVE_DESIGN_C, open_flow_kg_s
-from plant_sim.buildings import STANDARD_BUILDING, BuildingType, design_heat_kw
+from dhn.physics import DESIGN_OUTDOOR_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
+from dhn.substation import HEATING_CURVE_DESIGN_C, open_flow_kg_s
+from dhn.plant_sim.buildings import STANDARD_BUILDING, BuildingType, design_heat_kw
 
 DEFAULT_SCENARIO_PATH = Path(__file__).with_name("default_data") / "paper_100.toml"
 

@@ -21,7 +21,7 @@ def real_data() -> Path:
 def constant_inputs(days: int, outdoor_c: float, wind_m_s: float = 4.0, ground_c: float = 10.0,
                     solar: float = 0.0, price: float = 40.0):
     """An InputSeries with constant weather and price."""
-    from plant_sim.data import InputSeries
+    from dhn.plant_sim.data import InputSeries
     n = days * 96
     return InputSeries(start=dt.date(2014, 1, 1), outdoor_c=np.full(n, outdoor_c), ground_c=np.full(n, ground_c),
                        solar_w_m2=np.full((n, 4), solar), wind_m_s=np.full(n, wind_m_s),

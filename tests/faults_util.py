@@ -32,7 +32,7 @@ class Procs:
     """The OS processes of one fault test: each with its own log file; stopped in `stop_all` (by pid)."""
 
     def __init__(self, workdir: Path, env: dict | None = None):
-        from launch.swarm import child_env
+        from dhn.launch.swarm import child_env
         self.workdir = Path(workdir)
         self.env = dict(env or child_env())
         self.procs: list[tuple[str, subprocess.Popen]] = []
@@ -115,7 +115,7 @@ class Observer:
     """
 
     def __init__(self, endpoint: str, prefix: str, valves: bool = True):
-        from common.bus import Keys, open_session
+        from dhn.bus.protocol import Keys, open_session
         self.keys = Keys(prefix)
         self.lock = threading.Lock()
         self.readings: dict[int, tuple] = {}
@@ -135,7 +135,7 @@ class Observer:
             self.subs.append(self.s.declare_subscriber(k.valves, self._on_valve))
 
     def _on_readings(self, x) -> None:
-        from common.bus import decode
+        from dhn.bus.protocol import decode
         m = decode(x.payload, "readings")
         with self.lock:
             self.readings[m["k"]] = (time.monotonic(), m["air_c"], m["unhosted"], m["cleared_k"], m["final"])
@@ -143,25 +143,25 @@ class Observer:
                 self.last_k = max(self.last_k, m["k"])
 
     def _on_clearing(self, x) -> None:
-        from common.bus import decode
+        from dhn.bus.protocol import decode
         m = decode(x.payload, "clearing")
         with self.lock:
             self.clearings[m["k"]] = (time.monotonic(), m["award"], m["bids"], m["missing"])
 
     def _on_valve(self, x) -> None:
-        from common.bus import decode
+        from dhn.bus.protocol import decode
         m = decode(x.payload, "valve")
         with self.lock:
             self.valves[(m["k"], m["id"])] = m["mode"]
 
     def _on_status(self, x) -> None:
-        from common.bus import decode
+        from dhn.bus.protocol import decode
         m = decode(x.payload, "plant_status")
         with self.lock:
             self.plant_states.append((time.monotonic(), m["state"], m["k"]))
 
     def _on_alive(self, x) -> None:
-        from common.bus import is_put
+        from dhn.bus.protocol import is_put
         key = str(x.key_expr)[len(self.keys.prefix) + 1:]
         with self.lock:
             put = is_put(x)
@@ -231,7 +231,7 @@ class Observer:
             pickle.dump(data, f)
 
     def close(self) -> None:
-        from common.bus import close_all
+        from dhn.bus.protocol import close_all
         close_all(self.s, self.subs)
 
 
@@ -348,18 +348,18 @@ def run_args(endpoint: str, prefix: str, buildings: int, controller: str = "rand
 
 def agent_args(endpoint: str, prefix: str, *extra: str) -> list[str]:
     """`agents.node` options (-v: the log names the building each agent process hosts)."""
-    return ["agents.node", "--connect", endpoint, "--prefix", prefix, "--run-id", prefix, "-v", *extra]
+    return ["dhn.agents.node", "--connect", endpoint, "--prefix", prefix, "--run-id", prefix, "-v", *extra]
 
 
 def start_core(procs: Procs, endpoint: str, prefix: str, buildings: int, realtime: float = 0.0,
                agent_timeout_s: float = 1.0, bid_timeout_s: float = 2.0) -> tuple[subprocess.Popen, subprocess.Popen]:
     """The plant node (records to plant.pkl) and the aggregator node (aggregator.pkl) of a one-day random run."""
     run = run_args(endpoint, prefix, buildings)
-    plant = procs.start("plant", "plant_sim.node", *run, "--realtime", repr(float(realtime)),
+    plant = procs.start("plant", "dhn.plant_sim.node", *run, "--realtime", repr(float(realtime)),
                         "--agent-timeout", repr(agent_timeout_s), "--start-timeout", "120",
                         "--result", str(procs.workdir / "plant.pkl"))
-    agg = procs.start("aggregator", "aggregator.node", *run, "--bid-timeout", repr(bid_timeout_s),
-                      "--result", str(procs.workdir / "aggregator.pkl"))
+    agg = procs.start("aggregator", "dhn.aggregator.node", *run, "--bid-timeout", repr(bid_timeout_s),
+                      "--result", str(procs.workdir / "dhn.aggregator.pkl"))
     return plant, agg
 
 

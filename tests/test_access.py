@@ -25,8 +25,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from common import security
-from common.bus import Keys, decode, encode, free_tcp_port, open_session, wait_listening
+from dhn.bus import security
+from dhn.bus.protocol import Keys, decode, encode, free_tcp_port, open_session, wait_listening
 from tests.test_swarm import _healthy, _marker, _simulate, _wait_gone, assert_same_daily
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,7 +34,7 @@ ATTACK = b"attack"          # attachment of every attacker message: what a legit
 
 
 def _router(tmp: Path, endpoint: str, config: Path | None, name: str = "router") -> subprocess.Popen:
-    p = subprocess.Popen([sys.executable, "-m", "launch.router", "--listen", endpoint]
+    p = subprocess.Popen([sys.executable, "-m", "dhn.launch.router", "--listen", endpoint]
                          + (["--config", str(config)] if config else []), cwd=REPO,
                          stdout=subprocess.DEVNULL, stderr=open(tmp / f"{name}.log", "w"))
     assert wait_listening(endpoint, 20), (tmp / f"{name}.log").read_text()
@@ -184,7 +184,7 @@ def test_join_gives_exactly_the_wanted_buildings(tmp_path):
     keys = Keys(prefix)
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     router = _router(tmp_path, ep, None)
-    plant = subprocess.Popen([sys.executable, "-m", "plant_sim.node", "--connect", ep, "--prefix", prefix,
+    plant = subprocess.Popen([sys.executable, "-m", "dhn.plant_sim.node", "--connect", ep, "--prefix", prefix,
                               "--buildings", "6", "--controller", "random", "--start-timeout", "60"], cwd=REPO,
                              stdout=subprocess.DEVNULL, stderr=open(tmp_path / "plant.log", "w"))
     s = open_session(ep, timeout_s=10)
@@ -242,7 +242,7 @@ def test_swarm_under_attack_gives_the_same_run_as_simulate(tmp_path):
     out = tmp_path / "swarm"
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     t0 = time.monotonic()
-    p = subprocess.Popen([sys.executable, "-m", "launch", "swarm", "--listen", ep, "--prefix", prefix, "--quiet",
+    p = subprocess.Popen([sys.executable, "-m", "dhn", "swarm", "--listen", ep, "--prefix", prefix, "--quiet",
                           "--timeout", "300", "--buildings", "8", "--days", "1", "--controller", "random",
                           "--agents-per-process", "2", "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
@@ -262,7 +262,7 @@ def test_swarm_under_attack_gives_the_same_run_as_simulate(tmp_path):
         assert all(os.stat(f).st_mode & 0o777 == 0o600 for f in zdir.iterdir())
         stolen = tmp_path / "stolen-agents-0.json5"        # a copy: the launcher removes its own at the end
         shutil.copy(zdir / "agents-0.json5", stolen)
-        mon = subprocess.Popen([sys.executable, "-m", "launch", "monitor", "--connect", ep, "--prefix", prefix,
+        mon = subprocess.Popen([sys.executable, "-m", "dhn", "monitor", "--connect", ep, "--prefix", prefix,
                                 "--once", "--json", "--timeout", "60", "--zenoh-config", str(mon_cfg)], cwd=REPO,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         observer = open_session(ep, timeout_s=10, config_file=mon_cfg)
@@ -359,12 +359,12 @@ def test_swarm_under_attack_gives_the_same_run_as_simulate(tmp_path):
 
 
 def test_swarm_on_your_own_router_with_a_credential_set(tmp_path):
-    """`python -m common.security` writes a credential set, `python -m launch.router --config` enforces it, and
+    """`python -m dhn.bus.security` writes a credential set, `python -m dhn.launch.router --config` enforces it, and
     `dhn swarm --router ... --zenoh-config ROLE=FILE` (one interpreter per agent process) runs on it: the same
     day as `dhn simulate`."""
     prefix = _marker()
     d = tmp_path / "secrets"
-    r = subprocess.run([sys.executable, "-m", "common.security", "--out", str(d), "--buildings", "4",
+    r = subprocess.run([sys.executable, "-m", "dhn.bus.security", "--out", str(d), "--buildings", "4",
                         "--agents-per-process", "2", "--prefix", prefix], cwd=REPO, capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 0, r.stderr
@@ -375,7 +375,7 @@ def test_swarm_on_your_own_router_with_a_credential_set(tmp_path):
     try:
         assert _refused(ep, None)
         out = tmp_path / "swarm"
-        r = subprocess.run([sys.executable, "-m", "launch", "swarm", "--router", ep, "--prefix", prefix, "--quiet",
+        r = subprocess.run([sys.executable, "-m", "dhn", "swarm", "--router", ep, "--prefix", prefix, "--quiet",
                             "--timeout", "300", "--buildings", "4", "--days", "1", "--controller", "random",
                             "--agents-per-process", "2", "--spawn", "exec", "--out", str(out),
                             "--zenoh-config", f"plant={files['plant']}",

@@ -11,7 +11,7 @@ from pathlib import Path
 import msgpack
 import pytest
 
-from common.bus import (COMMON, SCHEMAS, SUBSCHEMAS, VERSION, BusError, Keys, Malformed, decode, encode,
+from dhn.bus.protocol import (COMMON, SCHEMAS, SUBSCHEMAS, VERSION, BusError, Keys, Malformed, decode, encode,
                         free_tcp_port, safe_callback, wait_listening)
 from tests.test_swarm import assert_same_daily, stop_processes
 
@@ -122,7 +122,7 @@ def test_protocol_document_covers_every_key_and_field():
 
 
 def test_agent_process_imports_stay_light():
-    """An agent process imports only zenoh, msgpack, numpy and agents/*, common/* (no scipy, sklearn, numba...,
+    """An agent process imports only zenoh, msgpack, numpy and dhn.agents, dhn.bus (no scipy, sklearn, numba...,
     nor OpenSSL through hashlib/secrets: ~3.5 MB of RSS in each of 100 processes)."""
     code = ("import sys; import agents.node; "
             "heavy = sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'sklearn', 'numba', 'llvmlite', "
@@ -130,12 +130,13 @@ def test_agent_process_imports_stay_light():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
     assert out.stdout.strip() == "[]"
     # the same with -X importtime on the module as the swarm starts it
-    p = subprocess.run([sys.executable, "-X", "importtime", "-m", "agents.node", "--help"], capture_output=True,
+    p = subprocess.run([sys.executable, "-X", "importtime", "-m", "dhn.agents.node", "--help"], capture_output=True,
                        text=True, cwd=REPO, check=True)
     mods = {line.rsplit("|", 1)[-1].strip().split(".")[0] for line in p.stderr.splitlines() if "|" in line}
     assert not mods & {"scipy", "sklearn", "numba", "llvmlite", "matplotlib", "pandas"}
-    project = {m for m in mods if (REPO / m).is_dir() and (REPO / m / "__init__.py").exists()}
-    assert project <= {"agents", "common"}, project
+    full = {line.rsplit("|", 1)[-1].strip() for line in p.stderr.splitlines() if "|" in line}
+    project = {".".join(m.split(".")[:2]) for m in full if m.startswith("dhn.")}
+    assert project <= {"dhn.agents", "dhn.bus", "dhn.physics", "dhn.substation"}, project
 
 
 # ---------------------------------------------------------------------------------------------- live bus
@@ -206,7 +207,7 @@ s.close()
 
 
 def _zenoh_session(ep: str):
-    from common.bus import open_session
+    from dhn.bus.protocol import open_session
     return open_session(ep, timeout_s=10.0)
 
 
@@ -214,10 +215,10 @@ def test_bus_subscriber_with_zenoh_and_msgpack_only_sees_every_key(tmp_path):
     """A short swarm run (10 agents, random controller, paced to 3000x real time) watched by a zenoh+msgpack-only subscriber, with
     malformed messages injected on the plant's and the aggregator's inputs: every documented key is seen and
     decodes, the nodes drop and count the garbage, and the run still equals `dhn simulate`."""
-    from launch.simulate import RunConfig, simulate
+    from dhn.launch.simulate import RunConfig, simulate
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = f"bustest{int(time.time() * 1000) % 10**8}"
-    router = subprocess.Popen([sys.executable, "-m", "launch.router", "--listen", ep], cwd=REPO,
+    router = subprocess.Popen([sys.executable, "-m", "dhn.launch.router", "--listen", ep], cwd=REPO,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     procs = [router]
     try:
@@ -228,7 +229,7 @@ def test_bus_subscriber_with_zenoh_and_msgpack_only_sees_every_key(tmp_path):
         procs.append(sub)
         assert sub.stdout.readline().strip() == "subscribed"
         run_dir = tmp_path / "swarm"
-        sw = subprocess.Popen([sys.executable, "-m", "launch", "swarm", "--router", ep, "--prefix", prefix,
+        sw = subprocess.Popen([sys.executable, "-m", "dhn", "swarm", "--router", ep, "--prefix", prefix,
                                "--controller", "random", "--days", "1", "--buildings", "10", "--quiet", "--realtime", "3000",
                                "--timeout", "400", "--out", str(run_dir)], cwd=REPO, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True)
@@ -247,7 +248,7 @@ def test_bus_subscriber_with_zenoh_and_msgpack_only_sees_every_key(tmp_path):
         s.put(f"{prefix}/market/clearing", msgpack.packb({"v": 99, "kind": "clearing", "t": 0.0}), attachment=inj)
         s.put(f"{prefix}/plant/readings", msgpack.packb([1, 2, 3]), attachment=inj)
         s.put(f"{prefix}/market/setpoint", b"", attachment=inj)
-        mon = subprocess.run([sys.executable, "-m", "launch", "monitor", "--connect", ep, "--prefix", prefix, "--once",
+        mon = subprocess.run([sys.executable, "-m", "dhn", "monitor", "--connect", ep, "--prefix", prefix, "--once",
                               "--json", "--timeout", "30"], cwd=REPO, capture_output=True, text=True, timeout=60)
         sub_r.undeclare()
         s.close()

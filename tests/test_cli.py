@@ -13,7 +13,7 @@ from tests.conftest import REPO
 
 
 def dhn(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "launch", *args], capture_output=True, text=True, cwd=REPO)
+    return subprocess.run([sys.executable, "-m", "dhn", *args], capture_output=True, text=True, cwd=REPO)
 
 
 def small_data_dir(real: Path, dst: Path, days: int = 3) -> Path:

@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.bids import BidCurve
-from aggregator.clearing import clear, clear_steps
-from aggregator.concentrator import concentrate, concentrate_steps
+from dhn.agents.bids import BidCurve
+from dhn.aggregator.clearing import clear, clear_steps
+from dhn.aggregator.concentrator import concentrate, concentrate_steps
 
 
 @pytest.mark.parametrize("seed", range(20))

@@ -8,9 +8,9 @@ import subprocess
 import numpy as np
 import pytest
 
-from aggregator.concentrator_node import StepBids
-from common.bus import free_tcp_port, wait_listening
-from common.security import parse_ids
+from dhn.aggregator.concentrator_node import StepBids
+from dhn.bus.protocol import free_tcp_port, wait_listening
+from dhn.bus.security import parse_ids
 from tests.test_swarm import REPO, _marker, _wait_gone
 
 
@@ -39,10 +39,10 @@ def test_swarm_with_concentrators_equals_the_flat_in_process_run(tmp_path, valve
     waits for every agent's valve, each agent acting on the clearing its concentrator forwards."""
     import datetime as dt
 
-    from launch.inprocess import run_arm
-    from launch.simulate import make_controller
-    from plant_sim.catalog import load_data_and_scenario
-    from plant_sim.plant import Plant
+    from dhn.launch.inprocess import run_arm
+    from dhn.launch.simulate import make_controller
+    from dhn.plant_sim.catalog import load_data_and_scenario
+    from dhn.plant_sim.plant import Plant
     from tests.faults_util import Procs, run_args
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = _marker()
@@ -50,17 +50,17 @@ def test_swarm_with_concentrators_equals_the_flat_in_process_run(tmp_path, valve
     run = run_args(ep, prefix, n)
     procs = Procs(tmp_path)
     try:
-        procs.start("router", "launch.router", "--listen", ep, "--run-id", prefix)
+        procs.start("router", "dhn.launch.router", "--listen", ep, "--run-id", prefix)
         assert wait_listening(ep, 20)
         for j in range(3):
-            procs.start(f"conc{j}", "aggregator.concentrator_node", "--connect", ep, "--prefix", prefix,
+            procs.start(f"conc{j}", "dhn.aggregator.concentrator_node", "--connect", ep, "--prefix", prefix,
                         "--name", f"s{j}", "--buildings", f"{4 * j}-{4 * j + 3}", "--run-id", prefix)
         how = ["--concentrators", "3"] if valves == "award" else ["--apply", "agent"]
-        plant = procs.start("plant", "plant_sim.node", *run, *how, "--result", str(tmp_path / "plant.pkl"))
-        agg = procs.start("agg", "aggregator.node", *run, "--concentrators", "3",
+        plant = procs.start("plant", "dhn.plant_sim.node", *run, *how, "--result", str(tmp_path / "plant.pkl"))
+        agg = procs.start("agg", "dhn.aggregator.node", *run, "--concentrators", "3",
                           "--result", str(tmp_path / "agg.pkl"))
         for j in range(3):
-            procs.start(f"agents{j}", "agents.node", "--connect", ep, "--prefix", prefix, "--count", "2",
+            procs.start(f"agents{j}", "dhn.agents.node", "--connect", ep, "--prefix", prefix, "--count", "2",
                         "--processes", "2", "--want", f"{4 * j}-{4 * j + 3}", "--run-id", prefix,
                         *(["--clearing-from", f"s{j}"] if valves == "agents" else []))
         assert plant.wait(300) == 0, procs.tail("plant")

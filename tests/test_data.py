@@ -16,8 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from plant_sim import data, price_model, solar  # noqa: E402
-from plant_sim.data import DataError, InputSeries, load_inputs  # noqa: E402
+from dhn.plant_sim import data, price_model, solar  # noqa: E402
+from dhn.plant_sim.data import DataError, InputSeries, load_inputs  # noqa: E402
 
 REAL_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "belgium-2014"
 needs_real = pytest.mark.skipif(not (REAL_DIR / data.WEATHER_FILE).is_file(),

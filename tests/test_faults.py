@@ -28,7 +28,7 @@ import time
 import numpy as np
 import pytest
 
-from common.bus import free_tcp_port, wait_listening
+from dhn.bus.protocol import free_tcp_port, wait_listening
 from tests.faults_util import (NetNs, NetNsUnavailable, Observer, Procs, agent_args, kill9, load, marker,
                                netns_unavailable, run_args, spans, start_core, wait_gone, went_away)
 
@@ -61,7 +61,7 @@ def _finish(procs: Procs, plant, agg, timeout_s: float = 240.0) -> None:
 
 # ---------------------------------------------------------------------------------------------- agents killed
 def test_killed_agents_run_on_the_watchdog_and_new_agents_take_over(tmp_path):
-    """SIGKILL one agent process, later 10 % of them at once, mid-run; fresh `python -m agents.node` processes
+    """SIGKILL one agent process, later 10 % of them at once, mid-run; fresh `python -m dhn.agents.node` processes
     started later take the freed buildings over (join queryable) and the market resumes for them."""
     prefix = marker("fk")
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -70,7 +70,7 @@ def test_killed_agents_run_on_the_watchdog_and_new_agents_take_over(tmp_path):
     kills: dict[int, tuple[float, int]] = {}     # building -> (wall, last step seen) at its SIGKILL
     joins: dict[int, tuple[float, float]] = {}   # building -> (new process started, its token seen)
     try:
-        procs.start("router", "launch.router", "--listen", ep, "--run-id", prefix)
+        procs.start("router", "dhn.launch.router", "--listen", ep, "--run-id", prefix)
         assert wait_listening(ep, 20)
         obs = Observer(ep, prefix)
         plant, agg = start_core(procs, ep, prefix, N)
@@ -120,7 +120,7 @@ def test_killed_agents_run_on_the_watchdog_and_new_agents_take_over(tmp_path):
         if name.startswith("agent-new"):
             assert p.returncode == 0, f"{name} exit {p.returncode}:\n{procs.tail(name)}"
     rec = load(tmp_path / "plant.pkl")
-    st, agg_st = rec["stats"], load(tmp_path / "aggregator.pkl")["stats"]
+    st, agg_st = rec["stats"], load(tmp_path / "dhn.aggregator.pkl")["stats"]
     assert rec["sim_steps"] == STEPS
     # no bounded wait on a live agent's command: neither on a killed one nor on a newcomer (its token can reach the
     # plant after the readings it never saw went out)
@@ -174,7 +174,7 @@ def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
     """SIGKILL the router mid-run, start a new one on the same endpoint a few seconds later: the zenoh client
     sessions of every node reconnect by themselves and re-declare what they had declared; the agents fail over to
     their thermostats (no cleared priority) and come back to the market; the run completes."""
-    from common.bus import open_session, is_put, Keys
+    from dhn.bus.protocol import open_session, is_put, Keys
     prefix = marker("fr")
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     procs = Procs(tmp_path)
@@ -182,7 +182,7 @@ def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
     down_s = 3.0
     seen: dict[str, float] = {}
     try:
-        router = procs.start("router", "launch.router", "--listen", ep, "--run-id", prefix)
+        router = procs.start("router", "dhn.launch.router", "--listen", ep, "--run-id", prefix)
         assert wait_listening(ep, 20)
         obs = Observer(ep, prefix)
         plant, agg = start_core(procs, ep, prefix, N, realtime=2880.0)
@@ -193,7 +193,7 @@ def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
         t_kill = time.monotonic()
         router.wait(10)
         time.sleep(down_s)
-        procs.start("router2", "launch.router", "--listen", ep, "--run-id", prefix)
+        procs.start("router2", "dhn.launch.router", "--listen", ep, "--run-id", prefix)
         assert wait_listening(ep, 20)
         t_up = time.monotonic()
         # a fresh session on the new router sees each node's token come back as that node reconnects
@@ -219,7 +219,7 @@ def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
             obs.dump(tmp_path / "observer.pkl")
         procs.stop_all()
     rec = load(tmp_path / "plant.pkl")
-    st, agg_st = rec["stats"], load(tmp_path / "aggregator.pkl")["stats"]
+    st, agg_st = rec["stats"], load(tmp_path / "dhn.aggregator.pkl")["stats"]
     assert rec["sim_steps"] == STEPS
     with obs.lock:
         clear_ks = sorted(obs.clearings)
@@ -283,7 +283,7 @@ def test_agents_cut_off_in_a_network_namespace_fall_back_and_reconnect(tmp_path)
     with ns:
         ns_ep = f"tcp/{ns.host_ip}:{port}"
         try:
-            procs.start("router", "launch.router", "--listen", ep, "--listen", ns_ep, "--run-id", prefix)
+            procs.start("router", "dhn.launch.router", "--listen", ep, "--listen", ns_ep, "--run-id", prefix)
             assert wait_listening(ep, 20) and wait_listening(ns_ep, 20)
             obs = Observer(ep, prefix)
             plant, agg = start_core(procs, ep, prefix, N, realtime=REALTIME_CUT, agent_timeout_s=0.5,
@@ -324,7 +324,7 @@ def test_agents_cut_off_in_a_network_namespace_fall_back_and_reconnect(tmp_path)
     assert not NetNs.leftovers(ns), "namespace or veth left behind"
     assert not left_in_ns, left_in_ns
     rec = load(tmp_path / "plant.pkl")
-    st, agg_st = rec["stats"], load(tmp_path / "aggregator.pkl")["stats"]
+    st, agg_st = rec["stats"], load(tmp_path / "dhn.aggregator.pkl")["stats"]
     assert rec["sim_steps"] == STEPS and ns_rc == 0, (rec["sim_steps"], ns_rc, procs.tail("agents-ns"))
     gone = went_away(procs.log("plant"))
     healthy = [b for b in range(N) if b not in cut_off]
@@ -396,12 +396,12 @@ def test_agents_leave_when_the_plant_is_gone(tmp_path):
     prefix = marker("lv")
     procs = Procs(tmp_path)
     try:
-        procs.start("router", "launch.router", "--listen", ep)
+        procs.start("router", "dhn.launch.router", "--listen", ep)
         assert wait_listening(ep, 20)
         run = run_args(ep, prefix, 2)
-        plant = procs.start("plant", "plant_sim.node", *run, "--realtime", "60")
-        agg = procs.start("aggregator", "aggregator.node", *run)
-        agents = procs.start("agents", "agents.node", "--connect", ep, "--prefix", prefix, "--processes", "2",
+        plant = procs.start("plant", "dhn.plant_sim.node", *run, "--realtime", "60")
+        agg = procs.start("aggregator", "dhn.aggregator.node", *run)
+        agents = procs.start("agents", "dhn.agents.node", "--connect", ep, "--prefix", prefix, "--processes", "2",
                              "--plant-timeout", "3")
         time.sleep(8.0)
         assert agents.poll() is None, "the agents left while the plant was alive"

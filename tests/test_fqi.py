@@ -5,14 +5,14 @@ import pytest
 from sklearn.base import clone
 from sklearn.exceptions import NotFittedError
 
-from aggregator.exploration import (
+from dhn.aggregator.exploration import (
     absolute_temperature,
     boltzmann_probabilities,
     exploration_temperature,
     harmonic_temperature,
     q_spread,
 )
-from aggregator.fqi import FittedQIteration
+from dhn.aggregator.fqi import FittedQIteration
 
 # --------------------------------------------------------------------------
 # A tiny deterministic finite-horizon storage MDP, solved exactly by DP.
@@ -364,7 +364,7 @@ def test_input_validation():
 
 def test_forest_predict_is_sklearns_bitwise():
     # the trees are summed without sklearn's Parallel (thread-safe warning filters), in the same order
-    from aggregator.fqi import _forest_predict
+    from dhn.aggregator.fqi import _forest_predict
     X, U, C, XN = toy_data(400)
     m = toy_model("full", n_estimators=7, n_iterations=2).fit(X, U, C, XN)
     Z = np.column_stack([X, U])

@@ -34,8 +34,8 @@ import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from common import bus
-from common.bus import (COMMON, MAX_BUILDINGS, SCHEMAS, SUBSCHEMAS, VERSION, BusError, Keys, decode, encode,
+from dhn.bus import protocol as bus
+from dhn.bus.protocol import (COMMON, MAX_BUILDINGS, SCHEMAS, SUBSCHEMAS, VERSION, BusError, Keys, decode, encode,
                         free_tcp_port, max_payload_bytes, wait_listening)
 from tests.test_swarm import stop_processes
 
@@ -628,7 +628,7 @@ def zsample(payload: bytes | None, key: str, put: bool = True):
 
 
 def _plant_inputs():
-    from plant_sim.catalog import load_data_and_scenario
+    from dhn.plant_sim.catalog import load_data_and_scenario
     inputs, scenario = load_data_and_scenario(None, None, N)
     return inputs, scenario, inputs.row_of(dt.date(2014, 1, 1))
 
@@ -636,14 +636,14 @@ def _plant_inputs():
 @pytest.fixture(scope="module")
 def nodes():
     """The real node objects on in-memory sessions, declared as over zenoh: {name: (node, session, state())}."""
-    from aggregator.logic import AggregatorLogic
-    from aggregator.node import AggregatorNode
-    from agents.node import AgentNode
-    from common.substation import SUBSTATION_MAX_FLOW_KG_S
-    from launch.monitor import MonitorState, attach
-    from launch.simulate import make_controller
-    from plant_sim.node import PlantNode
-    from plant_sim.plant import Plant
+    from dhn.aggregator.logic import AggregatorLogic
+    from dhn.aggregator.node import AggregatorNode
+    from dhn.agents.node import AgentNode
+    from dhn.substation import SUBSTATION_MAX_FLOW_KG_S
+    from dhn.launch.monitor import MonitorState, attach
+    from dhn.launch.simulate import make_controller
+    from dhn.plant_sim.node import PlantNode
+    from dhn.plant_sim.plant import Plant
     keys = Keys(PREFIX)
     inputs, scenario, row = _plant_inputs()
     out = {}
@@ -818,7 +818,7 @@ def test_plant_join_queryable_drops_and_counts_malformed_queries(nodes, data):
 @settings(FUZZ, max_examples=80)
 @given(data=st.data())
 def test_agent_join_reply_handling_drops_and_counts_malformed_replies(data):
-    from agents.node import AgentNode
+    from dhn.agents.node import AgentNode
     if data.draw(st.integers(0, 4)) == 0:    # valid, but more buildings than asked for
         payload = encode("join_reply", 0.0, buildings=[_bdict(0), _bdict(1), _bdict(2)], n=N, dispatch_dt_s=60.0,
                          plant_dt_s=60.0, k=0, reason=None)
@@ -928,15 +928,15 @@ def build_corpus() -> tuple[list[tuple], dict[str, collections.Counter]]:
 def test_swarm_under_malformed_traffic_completes_equal_to_simulate_and_counts_it(tmp_path):
     import zenoh
 
-    from common.bus import open_session
-    from launch.simulate import RunConfig, simulate
-    from launch.swarm import child_env
+    from dhn.bus.protocol import open_session
+    from dhn.launch.simulate import RunConfig, simulate
+    from dhn.launch.swarm import child_env
     from tests.test_swarm import assert_same_daily
     items, expect = build_corpus()
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = PREFIX
     env = child_env()
-    router = subprocess.Popen([sys.executable, "-m", "launch.router", "--listen", ep], cwd=REPO, env=env,
+    router = subprocess.Popen([sys.executable, "-m", "dhn.launch.router", "--listen", ep], cwd=REPO, env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     procs = [router]
     sent = collections.Counter()
@@ -953,7 +953,7 @@ def test_swarm_under_malformed_traffic_completes_equal_to_simulate_and_counts_it
                 pass                       # our own garbage comes back to us
         sub = s.declare_subscriber(K.readings, on_readings)
         out = tmp_path / "swarm"
-        sw = subprocess.Popen([sys.executable, "-m", "launch", "swarm", "--router", ep, "--prefix", prefix,
+        sw = subprocess.Popen([sys.executable, "-m", "dhn", "swarm", "--router", ep, "--prefix", prefix,
                                "--buildings", str(N), "--agents-per-process", "2", "--controller", "random",
                                "--days", "1", "--no-mpc", "--quiet", "--keep-logs", "--timeout", "300",
                                "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -996,7 +996,7 @@ def test_swarm_under_malformed_traffic_completes_equal_to_simulate_and_counts_it
         mal = summary["swarm"]["malformed"]
         assert mal["plant"] == dict(expect["plant"]), (mal["plant"], dict(expect["plant"]))
         assert mal["aggregator"] == dict(expect["aggregator"]), (mal["aggregator"], dict(expect["aggregator"]))
-        agents_log = (Path(logs) / "agents.log").read_text()
+        agents_log = (Path(logs) / "dhn.agents.log").read_text()
         per_agent = [ast.literal_eval(x) for x in re.findall(r"dropped malformed messages (\{[^}]*\})", agents_log)]
         assert per_agent == [dict(expect["agents"])] * (N // 2), (per_agent, dict(expect["agents"]))
         assert "handler error" not in agents_log

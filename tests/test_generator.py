@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from plant_sim.generator import network_stats, pressure_drop_pa, radial_network_doc
-from plant_sim.scenario import ScenarioError, load_scenario, scenario_from_dict, scenario_to_toml
+from dhn.plant_sim.generator import network_stats, pressure_drop_pa, radial_network_doc
+from dhn.plant_sim.scenario import ScenarioError, load_scenario, scenario_from_dict, scenario_to_toml
 from tests.conftest import REAL_DATA, REPO
 
 
@@ -17,8 +17,8 @@ from tests.conftest import REAL_DATA, REPO
 def catalog():
     if not (REAL_DATA / "pipe_catalog_twin.csv").exists():
         pytest.skip("shared/data/belgium-2014 is not beside the checkout")
-    from plant_sim.catalog import pipe_types_from_catalog
-    from plant_sim.data import load_pipe_catalog
+    from dhn.plant_sim.catalog import pipe_types_from_catalog
+    from dhn.plant_sim.data import load_pipe_catalog
     return pipe_types_from_catalog(load_pipe_catalog(REAL_DATA / "pipe_catalog_twin.csv"))
 
 
@@ -105,9 +105,9 @@ def test_10000_buildings_fit_the_pump(catalog):
 
 def test_pressure_drop_matches_the_kernel(catalog):
     """The generator's design-head check uses the kernel's friction law: same heads with every valve open."""
-    from plant_sim import kernel
-    from plant_sim.buildings import sample_buildings
-    from plant_sim.plant import Plant
+    from dhn.plant_sim import kernel
+    from dhn.plant_sim.buildings import sample_buildings
+    from dhn.plant_sim.plant import Plant
     from tests.conftest import constant_inputs
     sc = scenario_from_dict(radial_network_doc(60, catalog, seed=2), "gen60")
     b = sample_buildings([s.kind for s in sc.buildings], seed=0, rel_std=0.0)
@@ -136,8 +136,8 @@ def test_bad_options_raise(catalog):
 
 def test_1000_buildings_simulate_one_day_in_process(tmp_path, catalog):
     """`dhn scenario` then the normal `dhn simulate --scenario` path (in-process, default controller)."""
-    from launch.cli import main
-    from launch.simulate import RunConfig, simulate
+    from dhn.launch.cli import main
+    from dhn.launch.simulate import RunConfig, simulate
     f = tmp_path / "g1k.toml"
     assert main(["scenario", "--buildings", "1000", "--data", str(REAL_DATA), "--seed", "3",
                  "--out", str(f)]) == 0
@@ -156,7 +156,7 @@ def test_1000_buildings_simulate_one_day_in_process(tmp_path, catalog):
 
 
 def _dhn(*args, cwd=REPO):
-    return subprocess.run([sys.executable, "-m", "launch", *args], capture_output=True, text=True, cwd=cwd)
+    return subprocess.run([sys.executable, "-m", "dhn", *args], capture_output=True, text=True, cwd=cwd)
 
 
 @pytest.mark.parametrize("args, words", [
@@ -169,7 +169,7 @@ def _dhn(*args, cwd=REPO):
     (["--buildings", "500"], ["no pipe carries", "--data"]),     # the embedded catalog ends at DN100
 ])
 def test_bad_options_exit_2_with_one_line(tmp_path, capsys, args, words):
-    from launch.cli import main
+    from dhn.launch.cli import main
     out = tmp_path / "s.toml"
     with pytest.raises(SystemExit) as e:
         raise SystemExit(main(["scenario", *args, "--out", str(out)]))

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import dhn_gym  # noqa: F401  (registers the ids)
-from aggregator.controllers import QUARTERS_PER_DAY, DefaultController
-from aggregator.costs import quarter_cost_eur
-from dhn_gym.env import DhnArbitrageEnv, DhnPeakShavingEnv
-from launch.inprocess import run_arm
+import dhn.gym as dhn_gym  # noqa: F401  (registers the ids)
+from dhn.aggregator.controllers import QUARTERS_PER_DAY, DefaultController
+from dhn.aggregator.costs import quarter_cost_eur
+from dhn.gym.env import DhnArbitrageEnv, DhnPeakShavingEnv
+from dhn.launch.inprocess import run_arm
 
 
 class ReplayController(DefaultController):
@@ -53,8 +53,8 @@ def test_check_env_peak_shaving():
 
 
 def test_registration_and_spaces():
-    assert gym.spec("dhn/Arbitrage-v0").entry_point == "dhn_gym.env:DhnArbitrageEnv"
-    assert gym.spec("dhn/PeakShaving-v0").entry_point == "dhn_gym.env:DhnPeakShavingEnv"
+    assert gym.spec("dhn/Arbitrage-v0").entry_point == "dhn.gym.env:DhnArbitrageEnv"
+    assert gym.spec("dhn/PeakShaving-v0").entry_point == "dhn.gym.env:DhnPeakShavingEnv"
     env = gym.make("dhn/Arbitrage-v0")
     assert isinstance(env.unwrapped, DhnArbitrageEnv)
     assert env.action_space == gym.spaces.Discrete(12)

@@ -4,11 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.bids import BidCurve
-from agents.tcl import corner_priority, expected_flow_kg_s, state_of_charge, valve_open
-from aggregator.clearing import clear, clear_steps
-from aggregator.pi import PIController
-from common.physics import WATER_CP_J_KG_K
+from dhn.agents.bids import BidCurve
+from dhn.agents.tcl import corner_priority, expected_flow_kg_s, state_of_charge, valve_open
+from dhn.aggregator.clearing import clear, clear_steps
+from dhn.aggregator.pi import PIController
+from dhn.physics import WATER_CP_J_KG_K
 
 
 def brute_force(curves: list[BidCurve], target: float) -> float:

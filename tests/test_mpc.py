@@ -6,12 +6,12 @@ import datetime as dt
 import numpy as np
 import pytest
 
-from aggregator.controllers import DefaultController
-from aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh
-from aggregator.mpc import MpcController, solve_lp
-from launch.inprocess import run_arm
-from launch.simulate import RunConfig, prepare, simulate
-from plant_sim.plant import Plant
+from dhn.aggregator.controllers import DefaultController
+from dhn.aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh
+from dhn.aggregator.mpc import MpcController, solve_lp
+from dhn.launch.inprocess import run_arm
+from dhn.launch.simulate import RunConfig, prepare, simulate
+from dhn.plant_sim.plant import Plant
 
 START = dt.date(2014, 1, 1)
 

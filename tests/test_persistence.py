@@ -13,17 +13,17 @@ import time
 import numpy as np
 import pytest
 
-from aggregator.journal import Journal, JournalError, restore, snapshot
-from common.bus import Keys, decode, open_session
+from dhn.aggregator.journal import Journal, JournalError, restore, snapshot
+from dhn.bus.protocol import Keys, decode, open_session
 from tests.test_access import _find_monitor_config
 from tests.test_swarm import (REPO, _cmdline, _marker, _procs_with, _simulate, _swarm_cmd, _wait_gone,
                               assert_same_daily)
 
 
 def _logic(controller="fqi", days=2):
-    from aggregator.logic import AggregatorLogic
-    from launch.simulate import make_controller
-    from plant_sim.catalog import load_data_and_scenario
+    from dhn.aggregator.logic import AggregatorLogic
+    from dhn.launch.simulate import make_controller
+    from dhn.plant_sim.catalog import load_data_and_scenario
     inputs, scenario = load_data_and_scenario(None, None, 8)
     ctl = make_controller(controller, "arbitrage", scenario, 0)
     return AggregatorLogic(ctl, inputs, inputs.row_of(dt.date(2014, 1, 1)), scenario.chp, 60.0, max_flow_kg_s=4.0)
@@ -107,7 +107,7 @@ def test_aggregator_killed_twice_mid_run_is_resumed_and_nothing_is_lost(tmp_path
         for kill_at in (700, 1440):
             while (not ks or ks[-1] < kill_at) and p.poll() is None:
                 time.sleep(0.01)
-            agg = [q for q in _procs_with(prefix) if b"aggregator.node" in _cmdline(q)]
+            agg = [q for q in _procs_with(prefix) if b"dhn.aggregator.node" in _cmdline(q)]
             assert len(agg) == 1, agg
             os.kill(agg[0], signal.SIGKILL)
             kills.append(ks[-1])
@@ -168,7 +168,7 @@ def test_whole_swarm_killed_then_resumed_from_its_folder(tmp_path):
     killed_at = ks[-1]
     assert not _wait_gone(prefix, 30)
     assert not (out / "summary.json").exists()
-    r = subprocess.run([sys.executable, "-m", "launch", "swarm", "--resume", str(out), "--quiet", "--timeout", "600"],
+    r = subprocess.run([sys.executable, "-m", "dhn", "swarm", "--resume", str(out), "--quiet", "--timeout", "600"],
                        cwd=REPO, capture_output=True, text=True, timeout=700)
     assert r.returncode == 0, r.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
@@ -183,6 +183,6 @@ def test_whole_swarm_killed_then_resumed_from_its_folder(tmp_path):
     ref = _simulate(tmp_path, "fqi", days, n, mpc=False)
     assert_same_daily(ref["daily"], summary["daily"], rel=0.0)
     assert not _wait_gone(prefix)
-    r = subprocess.run([sys.executable, "-m", "launch", "swarm", "--resume", str(tmp_path / "nothing")],
+    r = subprocess.run([sys.executable, "-m", "dhn", "swarm", "--resume", str(tmp_path / "nothing")],
                        cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "run.json" in r.stderr

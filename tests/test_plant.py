@@ -10,12 +10,12 @@ import sys
 import numpy as np
 import pytest
 
-from agents.thermostat import Hysteresis
-from common.physics import WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
-from plant_sim import kernel
-from plant_sim.buildings import STANDARD_BUILDING, design_heat_kw, sample_buildings
-from plant_sim.plant import Plant
-from plant_sim.scenario import DEFAULT_SCENARIO_PATH, build_scenario, load_scenario, scenario_from_dict
+from dhn.agents.thermostat import Hysteresis
+from dhn.physics import WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
+from dhn.plant_sim import kernel
+from dhn.plant_sim.buildings import STANDARD_BUILDING, design_heat_kw, sample_buildings
+from dhn.plant_sim.plant import Plant
+from dhn.plant_sim.scenario import DEFAULT_SCENARIO_PATH, build_scenario, load_scenario, scenario_from_dict
 from tests.conftest import REPO, constant_inputs
 
 
@@ -26,7 +26,7 @@ def run_default(plant: Plant, steps: int) -> None:
 
 
 def test_energy_balance_closes_over_7_days(real_data):
-    from plant_sim.data import load_inputs
+    from dhn.plant_sim.data import load_inputs
     inputs = load_inputs(real_data)
     plant = Plant(build_scenario(None, None, None), inputs, start_row=0, seed=0)
     run_default(plant, 7 * 1440)
@@ -136,7 +136,7 @@ def test_design_flow_within_velocity_limits():
 
 def test_three_streets_sixty_buildings_run(tmp_path):
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "launch", "simulate", "--controller", "default", "--days", "2",
+    r = subprocess.run([sys.executable, "-m", "dhn", "simulate", "--controller", "default", "--days", "2",
                         "--scenario", str(REPO / "tests" / "data" / "three_streets_60.toml"), "--quiet",
                         "--out", str(out)], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr

@@ -28,7 +28,7 @@ def _tuples(path, days=3, peak=False):
 
 
 def _fit(path, out):
-    return subprocess.run([sys.executable, "-m", "launch", "policy", "fit", "--tuples", str(path), "--out", str(out)],
+    return subprocess.run([sys.executable, "-m", "dhn", "policy", "fit", "--tuples", str(path), "--out", str(out)],
                           capture_output=True, text=True, cwd=REPO)
 
 

@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 
-from launch.simulate import RunConfig, simulate
-from launch.summary import DAILY_KEYS
+from dhn.launch.simulate import RunConfig, simulate
+from dhn.launch.summary import DAILY_KEYS
 
 SUMMARY_KEYS = {"schema", "mode", "controller", "objective", "start", "days", "buildings", "seed", "plant_dt_s",
                 "dispatch_dt_s", "control_dt_s", "sim_steps", "wall_time_s", "agent_processes",

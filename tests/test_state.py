@@ -6,14 +6,14 @@ import datetime as dt
 import numpy as np
 import pytest
 
-from aggregator.logic import AggregatorLogic
-from aggregator.mpc import MpcController
-from aggregator.state import (ARBITRAGE_FEATURES, FLOW_DRIVEN_FEATURES, MEASURED_FEATURES, History, arbitrage_state,
+from dhn.aggregator.logic import AggregatorLogic
+from dhn.aggregator.mpc import MpcController
+from dhn.aggregator.state import (ARBITRAGE_FEATURES, FLOW_DRIVEN_FEATURES, MEASURED_FEATURES, History, arbitrage_state,
                               feature_columns)
-from common.readings import Readings
-from launch.simulate import RunConfig, simulate
-from plant_sim.data import load_inputs
-from plant_sim.scenario import build_scenario
+from dhn.bus.readings import Readings
+from dhn.launch.simulate import RunConfig, simulate
+from dhn.plant_sim.data import load_inputs
+from dhn.plant_sim.scenario import build_scenario
 
 
 def test_arbitrage_state_leaves_out_the_flow_driven_features():
@@ -75,7 +75,7 @@ def test_each_controller_gets_the_state_it_asks_for(tmp_path):
 def test_fqi_records_transitions_in_the_state_it_was_given():
     # a learner on other features (e.g. a replay of tuples recorded before the state changed) stores and
     # reshapes its transitions with those features, not the shipped ones
-    from aggregator.controllers import FqiArbitrage
+    from dhn.aggregator.controllers import FqiArbitrage
     ctl = FqiArbitrage(1100.0, 0, features=MEASURED_FEATURES)
     assert ctl.tuples.feature_names == MEASURED_FEATURES
     for i in range(4):

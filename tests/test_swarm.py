@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.bus import free_tcp_port, wait_listening
+from dhn.bus.protocol import free_tcp_port, wait_listening
 
 REPO = Path(__file__).resolve().parents[1]
 HEAVY_LIBS = ("/scipy/", "/scipy.libs/", "/sklearn/", "/scikit_learn.libs/", "/numba/", "/llvmlite/", "/matplotlib/",
@@ -98,12 +98,12 @@ def stop_processes(*procs: subprocess.Popen, grace_s: float = 15.0) -> None:
 
 
 def _swarm_cmd(out: Path, prefix: str, *args: str) -> list[str]:
-    return [sys.executable, "-m", "launch", "swarm", "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--prefix", prefix,
+    return [sys.executable, "-m", "dhn", "swarm", "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--prefix", prefix,
             "--quiet", "--timeout", "900", "--out", str(out), *args]
 
 
 def _simulate(tmp: Path, controller: str, days: int = 1, buildings: int | None = None, mpc: bool = True) -> dict:
-    from launch.simulate import RunConfig, simulate
+    from dhn.launch.simulate import RunConfig, simulate
     out = tmp / f"ref-{controller}"
     simulate(RunConfig(controller=controller, objective="arbitrage", days=days, start=dt.date(2014, 1, 1), out=out,
                        buildings=buildings, progress=False, mpc=mpc))
@@ -145,7 +145,7 @@ def test_swarm_100_agent_processes_match_simulate_and_leave_nothing_behind(tmp_p
     try:
         while p.poll() is None:
             if not agents:
-                found = [q for q in _procs_with(prefix) if b"agents.node" in _cmdline(q)]
+                found = [q for q in _procs_with(prefix) if b"dhn.agents.node" in _cmdline(q)]
                 if len(found) >= 101:   # the supervisor and its 100 agent processes
                     agents = found
             elif libs_checked < 3:
@@ -242,8 +242,8 @@ def test_swarm_interrupted_leaves_no_process(tmp_path, how):
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and p.poll() is None:
             procs = _procs_with(prefix)
-            if sum(b"agents.node" in _cmdline(q) for q in procs) >= 7 and any(
-                    b"plant_sim.node" in _cmdline(q) for q in procs):
+            if sum(b"dhn.agents.node" in _cmdline(q) for q in procs) >= 7 and any(
+                    b"dhn.plant_sim.node" in _cmdline(q) for q in procs):
                 break
             time.sleep(0.2)
         time.sleep(3.0)
@@ -263,8 +263,8 @@ def test_swarm_interrupted_leaves_no_process(tmp_path, how):
 def test_agents_fail_over_to_their_thermostats_and_back(tmp_path):
     """The aggregator dies: the plant goes on (bounded waits), the agents switch to their hysteresis thermostats
     after 2 dispatch intervals without a clearing; a new aggregator joins and they return to the market."""
-    from common.bus import Keys, decode, open_session
-    from launch.swarm import child_env
+    from dhn.bus.protocol import Keys, decode, open_session
+    from dhn.launch.swarm import child_env
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = _marker()
     env = child_env()
@@ -280,7 +280,7 @@ def test_agents_fail_over_to_their_thermostats_and_back(tmp_path):
     modes: dict[int, set] = {}
     ks: list[int] = []
     try:
-        start("launch.router", "--listen", ep, "--run-id", prefix)
+        start("dhn.launch.router", "--listen", ep, "--run-id", prefix)
         assert wait_listening(ep, 20)
         s = open_session(ep)
         keys = Keys(prefix)
@@ -290,10 +290,10 @@ def test_agents_fail_over_to_their_thermostats_and_back(tmp_path):
             modes.setdefault(m["k"], set()).add(m["mode"])
         subs = [s.declare_subscriber(keys.valves, on_valve),
                 s.declare_subscriber(keys.readings, lambda x: ks.append(decode(x.payload, "readings")["k"]))]
-        plant = start("plant_sim.node", *run, "--agent-timeout", "0.3", "--realtime", "3000",
+        plant = start("dhn.plant_sim.node", *run, "--agent-timeout", "0.3", "--realtime", "3000",
                       "--result", str(tmp_path / "plant.pkl"))
-        agg = start("aggregator.node", *run, "--result", str(tmp_path / "agg1.pkl"))
-        start("agents.node", "--connect", ep, "--prefix", prefix, "--processes", "4", "--run-id", prefix)
+        agg = start("dhn.aggregator.node", *run, "--result", str(tmp_path / "agg1.pkl"))
+        start("dhn.agents.node", "--connect", ep, "--prefix", prefix, "--processes", "4", "--run-id", prefix)
 
         def wait_k(k, timeout=120):
             t = time.monotonic() + timeout
@@ -304,7 +304,7 @@ def test_agents_fail_over_to_their_thermostats_and_back(tmp_path):
         agg.send_signal(signal.SIGKILL)
         k_dead = ks[-1]
         wait_k(k_dead + 40)
-        agg2 = start("aggregator.node", *run)
+        agg2 = start("dhn.aggregator.node", *run)
         k_restart = ks[-1]
         plant.wait(300)
         assert plant.returncode == 0
@@ -362,8 +362,8 @@ def test_docker_compose_structure_and_commands():
             assert r.returncode == 0, (mod, r.stderr)
         else:
             assert cmd[0] in scripts, cmd
-            r = subprocess.run([sys.executable, "-m", "launch", *cmd[1:2], "--help"], cwd=REPO, capture_output=True,
+            r = subprocess.run([sys.executable, "-m", "dhn", *cmd[1:2], "--help"], cwd=REPO, capture_output=True,
                                text=True, timeout=120)
             assert r.returncode == 0, r.stderr
-    # the agent image holds agents/ and common/ only: enough for what an agent process imports (tests/test_bus.py)
-    assert "COPY agents/ agents/" in dockerfile and "COPY common/ common/" in dockerfile
+    # the agent image installs the package without its dependencies and then only its own `agent` extra
+    assert "['agent']" in dockerfile and "pip install --no-deps ." in dockerfile

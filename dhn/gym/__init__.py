@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import gymnasium
 
-from dhn_gym.env import DhnArbitrageEnv, DhnPeakShavingEnv
+from dhn.gym.env import DhnArbitrageEnv, DhnPeakShavingEnv
 
 __all__ = ["DhnArbitrageEnv", "DhnPeakShavingEnv"]
 
-for _id, _entry in (("dhn/Arbitrage-v0", "dhn_gym.env:DhnArbitrageEnv"),
-                    ("dhn/PeakShaving-v0", "dhn_gym.env:DhnPeakShavingEnv")):
+for _id, _entry in (("dhn/Arbitrage-v0", "dhn.gym.env:DhnArbitrageEnv"),
+                    ("dhn/PeakShaving-v0", "dhn.gym.env:DhnPeakShavingEnv")):
     if _id not in gymnasium.registry:
         gymnasium.register(id=_id, entry_point=_entry, nondeterministic=False)

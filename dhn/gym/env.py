@@ -22,18 +22,18 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from agents.pool import AgentPool
-from aggregator import state as agg_state
-from aggregator.controllers import QUARTERS_PER_DAY, DayContext
-from aggregator.costs import quarter_cost_eur
-from aggregator.logic import AggregatorLogic
-from aggregator.state import arbitrage_state
-from launch.inprocess import max_flow_target_kg_s
-from plant_sim.buildings import sample_buildings
-from plant_sim.data import load_inputs
-from plant_sim.plant import Plant
-from plant_sim.recorder import QuarterRecorder
-from plant_sim.scenario import build_scenario
+from dhn.agents.pool import AgentPool
+from dhn.aggregator import state as agg_state
+from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext
+from dhn.aggregator.costs import quarter_cost_eur
+from dhn.aggregator.logic import AggregatorLogic
+from dhn.aggregator.state import arbitrage_state
+from dhn.launch.inprocess import max_flow_target_kg_s
+from dhn.plant_sim.buildings import sample_buildings
+from dhn.plant_sim.data import load_inputs
+from dhn.plant_sim.plant import Plant
+from dhn.plant_sim.recorder import QuarterRecorder
+from dhn.plant_sim.scenario import build_scenario
 
 DEFAULT_START = dt.date(2014, 1, 1)
 

@@ -19,7 +19,7 @@ file of `user:password` lines) and filters every message by an access-control li
 
 `generate` writes a whole set (router config, dictionary, one client config per process) with
 mode 0600; `dhn swarm` calls it for every run that starts its own router, and
-`python -m common.security --out DIR --buildings N --agents-per-process K` writes one for a
+`python -m dhn.bus.security --out DIR --buildings N --agents-per-process K` writes one for a
 router run by hand. Light by design (standard library and common.bus; zenoh is not imported):
 agent processes import it.
 """
@@ -33,7 +33,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.bus import DEFAULT_PREFIX, Keys
+from dhn.bus.protocol import DEFAULT_PREFIX, Keys
 
 ROLES = ("plant", "aggregator", "agents", "monitor", "concentrator")
 ROUTER_CONFIG = "router.json5"
@@ -318,7 +318,7 @@ def generate(directory: Path, prefix: str, n_buildings: int, agents_per_process:
 
 # ---------------------------------------------------------------------------------------------- CLI
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m common.security",
+    ap = argparse.ArgumentParser(prog="python -m dhn.bus.security",
                                  description="write a swarm's zenoh credentials and router ACL (docs/SECURITY.md)")
     ap.add_argument("--out", type=Path, required=True, help="directory for the files (created 0700)")
     ap.add_argument("--buildings", type=int, default=100)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.physics import DESIGN_INDOOR_C, DESIGN_OUTDOOR_C, WATER_CP_J_KG_K
+from dhn.physics import DESIGN_INDOOR_C, DESIGN_OUTDOOR_C, WATER_CP_J_KG_K
 
 HEATING_CURVE_DESIGN_C: float = 45.0
 """Heating-system set temperature at the design outdoor temperature (-8 C), C."""

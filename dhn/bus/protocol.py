@@ -19,7 +19,7 @@ import time
 
 import msgpack
 
-from common.physics import COMFORT_MAX_C, COMFORT_MIN_C
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
 
 VERSION = 1
 DEFAULT_PREFIX = "dhn"

@@ -1,0 +1,1 @@
+"""The zenoh bus: key expressions, message schemas and codec, sessions, credentials."""

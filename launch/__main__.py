@@ -1,6 +1,0 @@
-"""`python -m launch` is the `dhn` command."""
-import sys
-
-from launch.cli import main
-
-sys.exit(main())
