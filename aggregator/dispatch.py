@@ -11,6 +11,7 @@ import numpy as np
 from dhn.agents.bids import BidCurve
 from dhn.aggregator.clearing import clear, clear_steps
 from dhn.aggregator.pi import PIController
+from dhn.clock import QUARTER_S
 
 
 class Dispatcher:
@@ -19,7 +20,7 @@ class Dispatcher:
     def __init__(self, dt_s: float, max_flow_kg_s: float, intervals_per_quarter: int | None = None,
                  energy_tracking: bool = True, reset_integral: bool = True):
         self.pi = PIController(dt_s=dt_s, max_flow_kg_s=max_flow_kg_s)
-        self.n = intervals_per_quarter or int(round(900.0 / dt_s))
+        self.n = intervals_per_quarter or int(round(QUARTER_S / dt_s))
         self.energy_tracking = energy_tracking
         self.reset_integral = reset_integral
         self.last_priority = 0.0

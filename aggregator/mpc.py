@@ -52,8 +52,8 @@ from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext
 from dhn.aggregator.costs import QUARTER_H, thermal_price_eur_mwh
 from dhn.aggregator.state import MEASURED_FEATURES
 from dhn.plant_sim.buildings import infiltration_factor, internal_gains_w
+from dhn.clock import QUARTER_S
 
-ROW_S = 900.0
 AIR, ENV, HEAT = 0, 1, 2
 DEFAULT_BAND_C = (19.5, 20.5)
 """Band on the mean air temperature (the comfort band itself: see the module doc for the measured comfort)."""
@@ -65,11 +65,11 @@ class AggregateModel:
     x_{r+1} = A_r x_r + b_r Q_r + w_r with x = (air, envelope, heating) C and Q the heat delivered (kW)."""
 
     def __init__(self, b, inputs, dt_s: float = 60.0):
-        if ROW_S % dt_s:
+        if QUARTER_S % dt_s:
             raise ValueError("dt_s must divide 900 s")
         self.inputs = inputs
         self.dt_s = float(dt_s)
-        self.substeps = int(round(ROW_S / dt_s))
+        self.substeps = int(round(QUARTER_S / dt_s))
         self.c = np.array([b.c_air_j_k.sum(), b.c_envelope_j_k.sum(), b.c_heating_j_k.sum()])
         self.ua_ab = float(b.ua_air_envelope_w_k.sum())
         self.ua_bo = float(b.ua_envelope_out_w_k.sum())
@@ -83,7 +83,7 @@ class AggregateModel:
         self.w_heat = b.c_heating_j_k / self.c[HEAT]
         # total internal gains (W) at each plant step of each quarter of the day (as the plant samples them)
         j = np.arange(self.substeps)
-        hours = ((np.arange(QUARTERS_PER_DAY)[:, None] * ROW_S + j[None, :] * dt_s + 0.5 * dt_s) / 3600.0) % 24.0
+        hours = ((np.arange(QUARTERS_PER_DAY)[:, None] * QUARTER_S + j[None, :] * dt_s + 0.5 * dt_s) / 3600.0) % 24.0
         self.gains_w = np.array([[internal_gains_w(b, h).sum() for h in row] for row in hours])
         self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 

@@ -15,12 +15,12 @@ import matplotlib
 matplotlib.use("Agg")  # headless; no-op when pyplot was never imported
 import matplotlib.dates as mdates  # noqa: E402
 import numpy as np  # noqa: E402
+from dhn.clock import QUARTERS_PER_DAY
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-Q_PER_DAY = 96
 Q_H = 0.25
 BAND = (19.5, 20.5)
 PAPER_M_BAND = (0.6, 0.7)
@@ -142,7 +142,7 @@ POLICY_CMAP = "YlOrRd"
 # --------------------------------------------------------------------------- 1. tracking
 def tracking(run, arm: str, max_days: int = 7) -> Figure:
     """Air temperatures of every building and their mean; requested vs delivered CHP power."""
-    nq = min(run.n_quarters, max_days * Q_PER_DAY)
+    nq = min(run.n_quarters, max_days * QUARTERS_PER_DAY)
     t0 = run.start_dt
     air = run.series(arm, "air_c")
     mean_air = run.series(arm, "mean_air_c")
@@ -298,18 +298,18 @@ def _m(cost, base, lb):
 
 # --------------------------------------------------------------------------- 3. power snapshot
 def power_snapshot(run, day: int, arms: list[str]) -> Figure:
-    q0 = day * Q_PER_DAY
-    t_s = quarter_times(run.start_dt, q0, Q_PER_DAY)
+    q0 = day * QUARTERS_PER_DAY
+    t_s = quarter_times(run.start_dt, q0, QUARTERS_PER_DAY)
     t_e = t_s[-1] + dt.timedelta(minutes=15)
     fig = new_figure()
     ax1, ax2 = fig.subplots(2, 1, sharex=True, gridspec_kw=dict(height_ratios=[1, 1.5]))
     price = run.extra("price_eur_mwh")
     lam = run.extra("lambda_eur_mwh")
-    if price is not None and len(price) >= q0 + Q_PER_DAY:
-        x, y = step_xy(t_s, price[q0:q0 + Q_PER_DAY], t_e)
+    if price is not None and len(price) >= q0 + QUARTERS_PER_DAY:
+        x, y = step_xy(t_s, price[q0:q0 + QUARTERS_PER_DAY], t_e)
         ax1.plot(x, y, drawstyle="steps-post", color="#9467bd", lw=1.5, label="day-ahead electricity price")
-    if lam is not None and len(lam) >= q0 + Q_PER_DAY:
-        x, y = step_xy(t_s, lam[q0:q0 + Q_PER_DAY], t_e)
+    if lam is not None and len(lam) >= q0 + QUARTERS_PER_DAY:
+        x, y = step_xy(t_s, lam[q0:q0 + QUARTERS_PER_DAY], t_e)
         ax1.plot(x, y, drawstyle="steps-post", color="#8c564b", lw=1.0, ls="--",
                  label="effective heat price λ (CHP)")
     if price is None and lam is None:
@@ -320,13 +320,13 @@ def power_snapshot(run, day: int, arms: list[str]) -> Figure:
     costs = []
     for a in arms:
         p = run.series(a, "chp_kw")
-        if p is None or len(p) < q0 + Q_PER_DAY:
+        if p is None or len(p) < q0 + QUARTERS_PER_DAY:
             continue
-        x, y = step_xy(t_s, p[q0:q0 + Q_PER_DAY], t_e)
+        x, y = step_xy(t_s, p[q0:q0 + QUARTERS_PER_DAY], t_e)
         ax2.plot(x, y, drawstyle="steps-post", color=arm_color(a), lw=1.6 if a == "fqi" else 1.2,
                  label=arm_label(a))
-        if lam is not None and len(lam) >= q0 + Q_PER_DAY:
-            costs.append(f"{a}: {np.sum(p[q0:q0 + Q_PER_DAY] / 1000 * lam[q0:q0 + Q_PER_DAY] * Q_H):.0f} €")
+        if lam is not None and len(lam) >= q0 + QUARTERS_PER_DAY:
+            costs.append(f"{a}: {np.sum(p[q0:q0 + QUARTERS_PER_DAY] / 1000 * lam[q0:q0 + QUARTERS_PER_DAY] * Q_H):.0f} €")
     if costs:
         ax2.text(0.01, 0.97, "day cost  " + "   ".join(costs), transform=ax2.transAxes, va="top", fontsize=9,
                  bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
@@ -394,7 +394,7 @@ def peak_overview(run, main: str = "fqi", base: str = "default") -> Figure:
     for i, (title, a, b) in enumerate(wins):
         ax = fig.add_subplot(gs[2, i], sharey=first_ax)
         first_ax = first_ax or ax
-        sl = slice(a * Q_PER_DAY, b * Q_PER_DAY)
+        sl = slice(a * QUARTERS_PER_DAY, b * QUARTERS_PER_DAY)
         drawn = False
         for name, p in ((base, pb), (main, pm)):
             if p is None:
@@ -422,27 +422,27 @@ def peak_overview(run, main: str = "fqi", base: str = "default") -> Figure:
 
 # --------------------------------------------------------------------------- 5. peak profile
 def peak_profile(run, day: int, arms: list[str], base: str = "default") -> Figure:
-    q0 = day * Q_PER_DAY
-    t_s = quarter_times(run.start_dt, q0, Q_PER_DAY)
+    q0 = day * QUARTERS_PER_DAY
+    t_s = quarter_times(run.start_dt, q0, QUARTERS_PER_DAY)
     t_e = t_s[-1] + dt.timedelta(minutes=15)
     fig = new_figure()
     ax1, ax2 = fig.subplots(2, 1, sharex=True, gridspec_kw=dict(height_ratios=[2, 1]))
     peaks = []
     for a in arms:
         p = run.series(a, "chp_kw")
-        if p is None or len(p) < q0 + Q_PER_DAY:
+        if p is None or len(p) < q0 + QUARTERS_PER_DAY:
             continue
-        x, y = step_xy(t_s, p[q0:q0 + Q_PER_DAY], t_e)
+        x, y = step_xy(t_s, p[q0:q0 + QUARTERS_PER_DAY], t_e)
         ax1.plot(x, y, drawstyle="steps-post", color=arm_color(a), lw=1.6, label=arm_label(a))
-        peaks.append(f"{a}: {np.nanmax(p[q0:q0 + Q_PER_DAY]):.0f} kW")
+        peaks.append(f"{a}: {np.nanmax(p[q0:q0 + QUARTERS_PER_DAY]):.0f} kW")
         sp = run.series(a, "setpoint_kw")
-        if sp is not None and np.any(np.isfinite(sp[q0:q0 + Q_PER_DAY])):
-            x, y = step_xy(t_s, sp[q0:q0 + Q_PER_DAY], t_e)
+        if sp is not None and np.any(np.isfinite(sp[q0:q0 + QUARTERS_PER_DAY])):
+            x, y = step_xy(t_s, sp[q0:q0 + QUARTERS_PER_DAY], t_e)
             ax1.plot(x, y, drawstyle="steps-post", color=arm_color(a), lw=1.0, ls="--",
                      label=f"{a} setpoint")
         m = run.series(a, "mean_air_c")
         if m is not None:
-            ax2.plot(quarter_times(run.start_dt, q0, Q_PER_DAY, end=True), m[q0:q0 + Q_PER_DAY],
+            ax2.plot(quarter_times(run.start_dt, q0, QUARTERS_PER_DAY, end=True), m[q0:q0 + QUARTERS_PER_DAY],
                      color=arm_color(a), lw=1.4, label=f"{a}: mean air")
     flat = run.daily_mean_power_kw(base)
     if flat is not None and day < len(flat) and np.isfinite(flat[day]):

@@ -11,11 +11,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dhn.agents.pool import AgentPool
-from dhn.aggregator.controllers import QUARTERS_PER_DAY
 from dhn.aggregator.logic import AggregatorLogic
+from dhn.clock import QUARTERS_PER_DAY, DispatchClock, run_quarter
 from dhn.progress import Progress
 from dhn.plant_sim.plant import Plant
-from dhn.plant_sim.recorder import QuarterRecorder
+from dhn.plant_sim.recorder import QuarterRecorder, band_of
 
 
 @dataclass
@@ -42,48 +42,73 @@ class ArmResult:
     day_states: list = field(default_factory=list)
 
 
+class LocalLoop:
+    """One plant, its agents and the aggregator in this process, stepped quarter by quarter.
+
+    The control step of a quarter-hour (the aggregator's setpoint, then `dhn.clock.run_quarter`
+    with the agents' bids, the clearing and the valves at every dispatch instant, then the
+    quarter's record back to the aggregator) and the day's opening and closing. `run_arm` and the
+    Gymnasium environments drive it; the swarm's plant node drives the same `run_quarter` with
+    the agents and the aggregator on the bus.
+    """
+
+    def __init__(self, plant: Plant, controller, days: int, dispatch_dt_s: float = 60.0):
+        self.plant = plant
+        self.clock = DispatchClock.of(plant.dt_s, dispatch_dt_s)
+        self.agg = AggregatorLogic(controller, plant.inputs, plant.start_row, plant.scenario.chp, dispatch_dt_s,
+                                   max_flow_kg_s=max_flow_target_kg_s(plant))
+        self.agents = AgentPool(plant.b.design_heat_kw, plant.scenario.chp.supply_temp_c, plant.air_c,
+                                band_c=band_of(plant))
+        self.recorder = QuarterRecorder(days, plant.b.n)
+
+    def _valves(self, i: int) -> np.ndarray:
+        """Valve positions at a dispatch instant: bids -> PI + clearing -> valves, or the thermostats."""
+        r = self.plant.readings()
+        if self.agg.uses_market:
+            corner, flow = self.agents.bids(r)
+            return self.agents.valves(self.agg.dispatch(r, corner, flow))
+        return self.agents.thermostat(r)
+
+    def begin_day(self, d: int) -> None:
+        self.agg.begin_day(d, self.plant.air_c)
+
+    def quarter(self, q: int) -> tuple[float, float]:
+        """Quarter-hour q of the current day; returns (setpoint_kw, mean CHP power in kW)."""
+        plant, agg, rec = self.plant, self.agg, self.recorder
+        sp = agg.begin_quarter(q, plant.readings())
+        run_quarter(plant, rec, self.clock, self._valves)
+        p_mean = rec.end_quarter(plant, sp, agg.priority if agg.uses_market else None)
+        agg.end_quarter(q, p_mean, plant.readings())
+        return sp, p_mean
+
+    def end_day(self, d: int) -> None:
+        self.agg.end_day(self.recorder.day_peak_kw(d), self.plant.air_c)
+
+
 def run_arm(plant: Plant, controller, days: int, dispatch_dt_s: float = 60.0,
             progress: Progress | None = None, progress_offset: int = 0) -> ArmResult:
     """Simulate `days` days of the plant under `controller` (see aggregator.controllers).
 
     Per dispatch interval: the plant's readings go to the agents (bids, or their thermostats when
     the controller runs no market), the bids to the aggregator (PI + clearing), the cleared
-    priority back to the agents (valves), the valves to the plant, which steps.
+    priority back to the agents (valves), the valves to the plant, which steps (`LocalLoop`).
     """
     t0 = time.monotonic()
-    sc = plant.scenario
-    plant_per_dispatch = int(round(dispatch_dt_s / plant.dt_s))
-    if plant_per_dispatch < 1 or abs(plant_per_dispatch * plant.dt_s - dispatch_dt_s) > 1e-9:
-        raise ValueError("dispatch_dt_s must be a multiple of the plant step")
-    steps_per_q = int(round(900.0 / plant.dt_s))
-    agg = AggregatorLogic(controller, plant.inputs, plant.start_row, sc.chp, dispatch_dt_s,
-                          max_flow_kg_s=max_flow_target_kg_s(plant))
-    agents = AgentPool(plant.b.design_heat_kw, sc.chp.supply_temp_c, plant.air_c)
-    rec = QuarterRecorder(days, plant.b.n)
+    loop = LocalLoop(plant, controller, days, dispatch_dt_s)
     for d in range(days):
-        agg.begin_day(d, plant.air_c)
+        loop.begin_day(d)
         for q in range(QUARTERS_PER_DAY):
-            sp = agg.begin_quarter(q, plant.readings())
-            for s in range(steps_per_q):
-                if s % plant_per_dispatch == 0:
-                    r = plant.readings()
-                    if agg.uses_market:
-                        corner, flow = agents.bids(r)
-                        valves = agents.valves(agg.dispatch(r, corner, flow))
-                    else:
-                        valves = agents.thermostat(r)
-                plant.step(valves)
-                rec.after_step(plant)
-            p_mean = rec.end_quarter(plant, sp, agg.priority if agg.uses_market else None)
-            agg.end_quarter(q, p_mean, plant.readings())
+            loop.quarter(q)
             if progress is not None:
                 progress.update(progress_offset + d * QUARTERS_PER_DAY + q + 1)
-        agg.end_day(rec.day_peak_kw(d), plant.air_c)
+        loop.end_day(d)
     tuples = controller.tuples.arrays() if hasattr(controller, "tuples") else None
+    rec = loop.recorder
     return ArmResult(
         name=controller.name, air_c=rec.air_c, balance_rel_error=plant.energy_balance_rel_error(),
         meters=dict(plant.meters.__dict__), sim_steps=plant.step_index, wall_time_s=time.monotonic() - t0,
-        tuples=tuples, fit_log=list(getattr(controller, "fit_log", [])), day_states=agg.day_states, **rec.series)
+        tuples=tuples, fit_log=list(getattr(controller, "fit_log", [])), day_states=loop.agg.day_states,
+        **rec.series)
 
 
 def max_flow_target_kg_s(plant: Plant) -> float:

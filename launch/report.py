@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from dhn.clock import QUARTERS_PER_DAY
 
 EXIT_BAD_INPUT = 2
-Q_PER_DAY = 96
 Q_H = 0.25
 BAND = (19.5, 20.5)
 MARKET_BOUND = 0.99
@@ -82,7 +82,7 @@ class RunData:
             p = self.series(a, "chp_kw")
             if p is not None:
                 return len(p)
-        return self.n_days * Q_PER_DAY
+        return self.n_days * QUARTERS_PER_DAY
 
     @property
     def start_date(self) -> dt.date:
@@ -138,16 +138,16 @@ class RunData:
         p = self.series(arm, "chp_kw")
         if p is None:
             return None
-        n = len(p) // Q_PER_DAY
+        n = len(p) // QUARTERS_PER_DAY
         if n == 0:
             return None
-        return np.nanmean(p[:n * Q_PER_DAY].reshape(n, Q_PER_DAY), axis=1)
+        return np.nanmean(p[:n * QUARTERS_PER_DAY].reshape(n, QUARTERS_PER_DAY), axis=1)
 
     def daily_peak_kw(self, arm: str):
         p = self.series(arm, "chp_kw")
-        if p is not None and len(p) >= Q_PER_DAY:
-            n = len(p) // Q_PER_DAY
-            return np.nanmax(p[:n * Q_PER_DAY].reshape(n, Q_PER_DAY), axis=1)
+        if p is not None and len(p) >= QUARTERS_PER_DAY:
+            n = len(p) // QUARTERS_PER_DAY
+            return np.nanmax(p[:n * QUARTERS_PER_DAY].reshape(n, QUARTERS_PER_DAY), axis=1)
         if arm == self.main_arm:
             return self.daily["peak_kw"]
         if arm == "default":
@@ -164,8 +164,8 @@ class RunData:
         p, lam = self.series(arm, "chp_kw"), self.extra("lambda_eur_mwh")
         if p is None or lam is None or len(lam) < len(p):
             return None
-        n = len(p) // Q_PER_DAY
-        return np.sum((p[:n * Q_PER_DAY] / 1000.0 * lam[:n * Q_PER_DAY] * Q_H).reshape(n, Q_PER_DAY), axis=1)
+        n = len(p) // QUARTERS_PER_DAY
+        return np.sum((p[:n * QUARTERS_PER_DAY] / 1000.0 * lam[:n * QUARTERS_PER_DAY] * Q_H).reshape(n, QUARTERS_PER_DAY), axis=1)
 
     @property
     def main_arm(self) -> str:
@@ -212,7 +212,7 @@ class RunData:
         """Comfort violation, K·h per building per day."""
         v = self.series(arm, "violation_kh")
         if v is not None:
-            total, days = float(np.nansum(v)), len(v) / Q_PER_DAY
+            total, days = float(np.nansum(v)), len(v) / QUARTERS_PER_DAY
         elif arm == self.main_arm:
             total, days = float(np.nansum(self.daily["comfort_violation_kh"])), self.n_days
         elif arm == "default" and np.any(np.isfinite(self.daily["baseline_comfort_violation_kh"])):
@@ -339,8 +339,8 @@ def fit_arbitrage_policy(run: RunData, day: int, n_air: int = 41):
     q = np.rint(x[:, 0]).astype(int)
     lam = run.extra("lambda_eur_mwh")
     lam_day = None
-    if lam is not None and len(lam) >= (day + 1) * Q_PER_DAY:
-        lam_day = lam[day * Q_PER_DAY:(day + 1) * Q_PER_DAY]
+    if lam is not None and len(lam) >= (day + 1) * QUARTERS_PER_DAY:
+        lam_day = lam[day * QUARTERS_PER_DAY:(day + 1) * QUARTERS_PER_DAY]
     repriced = lam_day is not None and "power_kw" in t
     # re-priced: the controller's own morning fit from the measured power; else the recorded costs
     power_or_cost = np.asarray(t["power_kw"] if repriced else t["c"], float)
@@ -354,9 +354,9 @@ def fit_arbitrage_policy(run: RunData, day: int, n_air: int = 41):
         model = fit_arbitrage_q(actions, x, u, power_or_cost, xn, lam_day, seed)
     else:
         model = FittedQIteration(actions=actions, random_state=seed, **ARBITRAGE_FIT_KWARGS)
-        model.fit(x, u, power_or_cost, xn, q >= Q_PER_DAY - 1)
+        model.fit(x, u, power_or_cost, xn, q >= QUARTERS_PER_DAY - 1)
     med = np.median(x, axis=0)
-    quarters = np.arange(Q_PER_DAY)
+    quarters = np.arange(QUARTERS_PER_DAY)
     ga = np.linspace(min(19.2, x[:, 1].min() - 0.1), max(20.8, x[:, 1].max() + 0.1), n_air)
     Qh, A = np.meshgrid(quarters, ga, indexing="xy")  # (n_air, 96)
     grid = np.tile(med, (Qh.size, 1))
@@ -506,7 +506,7 @@ def snapshot_day(run: RunData, d=None) -> int:
     else $DHN_REPORT_DAY, else the last day."""
     if d is None:
         d = os.environ.get("DHN_REPORT_DAY")
-    n = run.n_quarters // Q_PER_DAY or run.n_days
+    n = run.n_quarters // QUARTERS_PER_DAY or run.n_days
     try:
         d = int(d) if d is not None else n - 1
     except ValueError:

@@ -28,11 +28,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dhn.plant_sim import price_model, solar
+from dhn.clock import QUARTER_S, QUARTERS_PER_DAY
 
 FloatArray = NDArray[np.float64]
 
-STEP_S = 900.0
-STEPS_PER_DAY = 96
+STEP_S = QUARTER_S
+STEPS_PER_DAY = QUARTERS_PER_DAY
 WEATHER_FILE = "weather_2014.csv"
 PRICE_FILE = "dam_prices_2014_BE.csv"
 TRY_FILE = "TRY2010_05_Jahr.dat"
@@ -75,7 +76,7 @@ class InputSeries:
     wind_m_s: np.ndarray        # (n,) wind speed at 10 m, m/s (>= 0)
     price_eur_mwh: np.ndarray   # (n,) day-ahead electricity price, EUR/MWh (may be negative)
     source: str                 # human-readable: "belgium-2014 data in DIR" / "embedded default (...)"
-    step_s: float = 900.0
+    step_s: float = QUARTER_S
 
     def __post_init__(self) -> None:
         """Check shapes (whole days of rows) and freeze the arrays."""

@@ -4,10 +4,16 @@ from __future__ import annotations
 import numpy as np
 
 from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
+from dhn.clock import QUARTERS_PER_DAY
 
-QUARTERS_PER_DAY = 96
 SERIES = ("chp_kw", "setpoint_kw", "mean_air_c", "min_air_c", "max_air_c", "violation_kh", "pipe_loss_kwh",
           "heat_kwh", "priority")
+
+
+def band_of(plant) -> tuple[float, float]:
+    """The run's comfort band (lo, hi) C: `plant.band_c` when the run set one (`--band`), else the paper's."""
+    lo, hi = getattr(plant, "band_c", (COMFORT_MIN_C, COMFORT_MAX_C))
+    return float(lo), float(hi)
 
 
 class QuarterRecorder:
@@ -30,12 +36,13 @@ class QuarterRecorder:
         self._n = 0
 
     def after_step(self, plant) -> None:
-        """Record one plant step (energy in kWh, comfort in K h)."""
+        """Record one plant step (energy in kWh, comfort in K h outside the run's band)."""
         dt_h = plant.dt_s / 3600.0
         a = plant.air_c
+        lo, hi = band_of(plant)
         self._e_chp += plant.chp_kw * dt_h
         self._e_loss += plant.pipe_loss_w / 1000.0 * dt_h
-        self._viol += float(np.sum(np.maximum(COMFORT_MIN_C - a, 0.0) + np.maximum(a - COMFORT_MAX_C, 0.0))) * dt_h
+        self._viol += float(np.sum(np.maximum(lo - a, 0.0) + np.maximum(a - hi, 0.0))) * dt_h
         self._lo = min(self._lo, float(a.min()))
         self._hi = max(self._hi, float(a.max()))
         self._air_sum += float(a.mean())

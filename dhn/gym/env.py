@@ -22,17 +22,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from dhn.agents.pool import AgentPool
 from dhn.aggregator import state as agg_state
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext
 from dhn.aggregator.costs import quarter_cost_eur
-from dhn.aggregator.logic import AggregatorLogic
 from dhn.aggregator.state import arbitrage_state
-from dhn.launch.inprocess import max_flow_target_kg_s
+from dhn.launch.inprocess import LocalLoop
 from dhn.plant_sim.buildings import sample_buildings
 from dhn.plant_sim.data import load_inputs
 from dhn.plant_sim.plant import Plant
-from dhn.plant_sim.recorder import QuarterRecorder
 from dhn.plant_sim.scenario import build_scenario
 
 DEFAULT_START = dt.date(2014, 1, 1)
@@ -202,39 +199,24 @@ class _DhnPlantEnv(gym.Env):
         self.start_row = self.inputs.row_of(self.start)
         self._plant_seed = (int(self.np_random.integers(0, 2 ** 31 - 1)) if self.random_initial
                             else self.cluster_seed)
-        # --- the set-up of launch.inprocess.run_arm
+        # --- the in-process runner's loop (launch.inprocess.LocalLoop), driven one quarter per step
         plant = self.plant = self.new_plant()
-        self._ppd = int(round(self.dispatch_dt_s / plant.dt_s))
-        if self._ppd < 1 or abs(self._ppd * plant.dt_s - self.dispatch_dt_s) > 1e-9:
-            raise ValueError("dispatch_dt_s must be a multiple of the plant step")
-        self._steps_per_q = int(round(900.0 / plant.dt_s))
         self._ctl = _SetpointAdapter()
-        self._agg = AggregatorLogic(self._ctl, plant.inputs, plant.start_row, self.scenario.chp, self.dispatch_dt_s,
-                                    max_flow_kg_s=max_flow_target_kg_s(plant))
-        self._agents = AgentPool(plant.b.design_heat_kw, self.scenario.chp.supply_temp_c, plant.air_c)
-        self.recorder = QuarterRecorder(self.days, plant.b.n)
+        self._loop = LocalLoop(plant, self._ctl, self.days, self.dispatch_dt_s)
+        self._agg, self._agents, self.recorder = self._loop.agg, self._loop.agents, self._loop.recorder
         self.day, self.quarter = 0, 0
         self._done = False
-        self._agg.begin_day(0, plant.air_c)
+        self._loop.begin_day(0)
 
     def _run_quarter(self, setpoint_kw: float) -> dict:
         """One quarter-hour of run_arm's loop at this setpoint; returns the quarter's record."""
         if self._done:
             raise RuntimeError("the episode is over: call reset()")
-        plant, agg, agents, rec = self.plant, self._agg, self._agents, self.recorder
+        plant, agg, rec = self.plant, self._agg, self.recorder
         d, q = self.day, self.quarter
         i = rec.n_done
         self._ctl.pending_kw = float(setpoint_kw)
-        sp = agg.begin_quarter(q, plant.readings())
-        for s in range(self._steps_per_q):
-            if s % self._ppd == 0:
-                r = plant.readings()
-                corner, flow = agents.bids(r)
-                valves = agents.valves(agg.dispatch(r, corner, flow))
-            plant.step(valves)
-            rec.after_step(plant)
-        p_mean = rec.end_quarter(plant, sp, agg.priority)
-        agg.end_quarter(q, p_mean, plant.readings())
+        sp, p_mean = self._loop.quarter(q)
         row = self.start_row + d * QUARTERS_PER_DAY + q
         lam = float(agg.lam_all[row])
         out = {"day": d, "quarter": q, "date": (self.start + dt.timedelta(days=d)).isoformat(),
@@ -245,14 +227,14 @@ class _DhnPlantEnv(gym.Env):
                "cost_eur": float(quarter_cost_eur(p_mean, lam))}
         self.quarter += 1
         if self.quarter == QUARTERS_PER_DAY:
-            agg.end_day(rec.day_peak_kw(d), plant.air_c)
+            self._loop.end_day(d)
             out["day_peak_kw"] = rec.day_peak_kw(d)
             self.day += 1
             self.quarter = 0
             if self.day == self.days:
                 self._done = True
             else:
-                agg.begin_day(self.day, plant.air_c)
+                self._loop.begin_day(self.day)
         return out
 
     def _x_now(self) -> np.ndarray:
