@@ -1,27 +1,44 @@
-# The swarm in containers: a zenoh router, the plant, the aggregator, 100 agents, a monitor.
-#   docker compose up --build              (then: docker compose run --rm monitor)
-# Configuration is by environment variables (docs/PROTOCOL.md, "Configuration"); every node
-# connects to the router service. The plant and the aggregator write their records to the
-# `results` volume; `dhn swarm` on one host is what writes a full run folder (summary.json ...).
+# The swarm in containers: a zenoh router, the plant, the aggregator, the agents, a monitor.
+#
+#   dhn deploy --out deploy --buildings 100 --agents-per-process 10   # credentials, router ACL, compose.env
+#   docker compose up --build                                          # router, plant, aggregator, agents
+#   docker compose --profile monitor up monitor                        # the dashboard, http://127.0.0.1:8050/
+#
+# Every session authenticates with its own role's credentials from ./deploy (mounted read-only at
+# /deploy) and the router enforces the same deny-by-default access-control roles as `dhn swarm`
+# (docs/SECURITY.md); a client without credentials is refused. The router's port is bound to
+# 127.0.0.1 unless DHN_ROUTER_BIND=0.0.0.0 is set. The plant and the aggregator write their
+# records into ./runs/compose, the run folder `dhn report runs/compose` reads.
 name: dhn-swarm
 
 x-run-env: &run-env
   DHN_ROUTER: tcp/router:7447
-  DHN_PREFIX: dhn
-  DHN_CONTROLLER: random
-  DHN_OBJECTIVE: arbitrage
-  DHN_DAYS: "1"
-  DHN_START: "2014-01-01"
-  DHN_BUILDINGS: "100"
-  DHN_SEED: "0"
-  DHN_REALTIME: "0"
+  DHN_CONTROLLER: ${DHN_CONTROLLER:-fqi}
+  DHN_OBJECTIVE: ${DHN_OBJECTIVE:-arbitrage}
+  DHN_DAYS: ${DHN_DAYS:-1}
+  DHN_START: ${DHN_START:-2014-01-01}
+  DHN_SEED: ${DHN_SEED:-0}
+  DHN_REALTIME: ${DHN_REALTIME:-0}
+
+x-deploy: &deploy-mount
+  type: bind
+  source: ./deploy
+  target: /deploy
+  read_only: true
+
+x-run-dir: &run-dir
+  type: bind
+  source: ./runs/compose
+  target: /results
 
 services:
   router:
     image: eclipse/zenoh:${ZENOH_VERSION:-1.10.2}
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    command: ["-c", "/deploy/router.json5", "--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
     ports:
-      - "7447:7447"
+      - "${DHN_ROUTER_BIND:-127.0.0.1}:7447:7447"
+    volumes:
+      - *deploy-mount
     restart: unless-stopped
 
   plant:
@@ -30,11 +47,14 @@ services:
       target: full
     image: dhn-tcl-control:full
     command: ["python", "-m", "dhn.plant_sim.node", "--progress"]
+    env_file: ./deploy/compose.env
     environment:
       <<: *run-env
-      DHN_RESULT: /results/plant.pkl
+      DHN_ZENOH_CONFIG: /deploy/plant.json5
+      DHN_RESULT: /results/plant.npz
     volumes:
-      - results:/results
+      - *deploy-mount
+      - *run-dir
     depends_on:
       - router
 
@@ -44,40 +64,46 @@ services:
       target: full
     image: dhn-tcl-control:full
     command: ["python", "-m", "dhn.aggregator.node"]
+    env_file: ./deploy/compose.env
     environment:
       <<: *run-env
-      DHN_RESULT: /results/aggregator.pkl
+      DHN_ZENOH_CONFIG: /deploy/aggregator.json5
+      DHN_RESULT: /results/aggregator.npz
     volumes:
-      - results:/results
+      - *deploy-mount
+      - *run-dir
     depends_on:
       - router
 
-  agent:
+  agents:
+    # one container, DHN_AGENT_PROCESSES processes of DHN_AGENTS_PER_PROCESS agents each (compose.env);
+    # process j opens its session as user agents-<j>, allowed only its own buildings' keys
     build:
       context: .
       target: agent
     image: dhn-tcl-control:agent
     command: ["python", "-m", "dhn.agents.node"]
+    env_file: ./deploy/compose.env
     environment:
       DHN_ROUTER: tcp/router:7447
-      DHN_PREFIX: dhn
-      DHN_AGENTS_PER_PROCESS: "1"
+      DHN_ZENOH_CONFIG: "/deploy/agents-{j}.json5"
       DHN_JOIN_TIMEOUT: "600"
-    deploy:
-      replicas: 100
-      resources:
-        limits:
-          memory: 64M
+    volumes:
+      - *deploy-mount
     depends_on:
       - router
       - plant
 
   monitor:
+    # subscribe-only credentials; the dashboard's port is bound to 127.0.0.1 on the host
     image: dhn-tcl-control:full
-    command: ["dhn", "monitor", "--connect", "tcp/router:7447", "--prefix", "dhn"]
-    tty: true
+    profiles: ["monitor"]
+    command: ["dhn", "monitor", "--connect", "tcp/router:7447", "--zenoh-config", "/deploy/monitor.json5",
+              "--web", "0.0.0.0:8050"]
+    env_file: ./deploy/compose.env
+    ports:
+      - "127.0.0.1:8050:8050"
+    volumes:
+      - *deploy-mount
     depends_on:
       - router
-
-volumes:
-  results: {}

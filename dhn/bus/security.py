@@ -20,7 +20,7 @@ file of `user:password` lines) and filters every message by an access-control li
 `generate` writes a whole set (router config, dictionary, one client config per process) with
 mode 0600; `dhn swarm` calls it for every run that starts its own router, and
 `python -m dhn.bus.security --out DIR --buildings N --agents-per-process K` writes one for a
-router run by hand. Light by design (standard library and common.bus; zenoh is not imported):
+router run by hand. Light by design (standard library and dhn.bus; zenoh is not imported):
 agent processes import it.
 """
 from __future__ import annotations
@@ -33,7 +33,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dhn.bus.protocol import DEFAULT_PREFIX, Keys
+from dhn.bus.keys import DEFAULT_PREFIX, Keys
 
 ROLES = ("plant", "aggregator", "agents", "monitor", "concentrator")
 ROUTER_CONFIG = "router.json5"
@@ -224,11 +224,16 @@ class Tls:
         return {"root_ca_certificate": str(Path(self.ca).resolve())}
 
 
-def router_config(dictionary_file: Path | None, acl: dict | None, tls: Tls | None = None) -> dict:
-    """A zenoh config fragment for the router (launch.router --config): usrpwd dictionary, ACL, TLS."""
+def router_config(dictionary_file: Path | None, acl: dict | None, tls: Tls | None = None,
+                  dictionary_path: str | None = None) -> dict:
+    """A zenoh config fragment for the router (launch.router --config): usrpwd dictionary, ACL, TLS.
+
+    `dictionary_path` is where the router will find the dictionary, when that differs from where it
+    is written (a container that mounts the folder elsewhere)."""
     c: dict = {}
     if dictionary_file is not None:
-        c.setdefault("transport", {})["auth"] = {"usrpwd": {"dictionary_file": str(Path(dictionary_file).resolve())}}
+        where = dictionary_path or str(Path(dictionary_file).resolve())
+        c.setdefault("transport", {})["auth"] = {"usrpwd": {"dictionary_file": where}}
     if tls is not None:
         c.setdefault("transport", {})["link"] = {"tls": tls.router_section()}
     if acl is not None:
@@ -291,10 +296,12 @@ class SwarmCredentials:
 
 
 def generate(directory: Path, prefix: str, n_buildings: int, agents_per_process: int,
-             tls: Tls | None = None, concentrators: list[str] | None = None) -> SwarmCredentials:
+             tls: Tls | None = None, concentrators: list[str] | None = None,
+             mount: str | None = None) -> SwarmCredentials:
     """Fresh random credentials for a swarm: the router's config (dictionary + ACL) and one client config
     per process (plant, aggregator, monitor, agents-<j> for each agent process j, concentrator-<name> for
-    each of `concentrators`), written to `directory` (created 0700 if missing) with mode 0600."""
+    each of `concentrators`), written to `directory` (created 0700 if missing) with mode 0600.
+    `mount`: the folder's path as the router will see it (docker-compose mounts it at /deploy)."""
     d = Path(directory)
     d.mkdir(mode=0o700, parents=True, exist_ok=True)
     ids = agent_ids(n_buildings, agents_per_process)
@@ -307,7 +314,9 @@ def generate(directory: Path, prefix: str, n_buildings: int, agents_per_process:
         users[f"concentrator-{name}"] = ("concentrator", name)
     passwords = {u: new_password() for u in users}
     dictionary = write_private(d / DICTIONARY, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
-    router = write_json(d / ROUTER_CONFIG, router_config(dictionary, access_control(prefix, users), tls))
+    router = write_json(d / ROUTER_CONFIG, router_config(dictionary, access_control(prefix, users), tls,
+                                                         dictionary_path=None if mount is None else
+                                                         f"{mount.rstrip('/')}/{DICTIONARY}"))
     files = {u: write_json(d / f"{u}.json5", client_config(u, passwords[u], tls if tls and tls.ca else None))
              for u in users}
     return SwarmCredentials(directory=d, router=router, dictionary=dictionary, plant=files["plant"],
@@ -330,23 +339,23 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     for opt, v in (("--buildings", a.buildings), ("--agents-per-process", a.agents_per_process)):
         if v < 1:
-            print(f"common.security: error: {opt}: must be >= 1", file=sys.stderr)
+            print(f"dhn.bus.security: error: {opt}: must be >= 1", file=sys.stderr)
             return 2
     tls = None
     if a.tls_ca or a.tls_cert or a.tls_key:
         for opt, p in (("--tls-ca", a.tls_ca), ("--tls-cert", a.tls_cert), ("--tls-key", a.tls_key)):
             if p is None or not p.is_file():
-                print(f"common.security: error: {opt}: {p or 'missing'}: not a file", file=sys.stderr)
+                print(f"dhn.bus.security: error: {opt}: {p or 'missing'}: not a file", file=sys.stderr)
                 return 2
         tls = Tls(ca=a.tls_ca, certificate=a.tls_cert, private_key=a.tls_key)
     try:
         Keys(a.prefix)
         c = generate(a.out, a.prefix, a.buildings, a.agents_per_process, tls)
     except ValueError as e:
-        print(f"common.security: error: {e}", file=sys.stderr)
+        print(f"dhn.bus.security: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:
-        print(f"common.security: error: --out: {e}", file=sys.stderr)
+        print(f"dhn.bus.security: error: --out: {e}", file=sys.stderr)
         return 2
     print(json.dumps({"router": str(c.router), "plant": str(c.plant), "aggregator": str(c.aggregator),
                       "monitor": str(c.monitor), "agents": c.agents_pattern, "agent_processes": len(c.agents),
