@@ -604,6 +604,9 @@ def render_report(run_dir: Path, day: int | None = None, out=None, err=None) -> 
 
 def cmd_report(args) -> int:
     """`dhn report RUN_DIR` (args.run_dir: Path; optional args.day: the snapshot day, default the last)."""
+    if (Path(args.run_dir) / "sweep.json").is_file():       # a `dhn sweep` folder: launch/sweep_report.py
+        from dhn.launch.sweep_report import render_sweep_report
+        return render_sweep_report(Path(args.run_dir))
     try:
         return render_report(Path(args.run_dir), getattr(args, "day", None))
     except ReportInputError as e:
