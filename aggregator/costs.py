@@ -43,8 +43,3 @@ def metric_m(cost: float, baseline: float, lower_bound: float) -> float | None:
     if abs(den) < 1e-9:
         return None
     return float((cost - baseline) / den)
-
-
-def flat_peak_bound_kw(energy_mwh: float) -> float:
-    """The peak-shaving bound: the day's energy spread evenly over 24 h, kW."""
-    return energy_mwh * 1000.0 / 24.0

@@ -35,7 +35,6 @@ __all__ = [
     "harmonic_temperature",
     "q_spread",
     "absolute_temperature",
-    "exploration_temperature",
     "boltzmann_probabilities",
 ]
 
@@ -45,7 +44,7 @@ def harmonic_temperature(day: int, tau0: float) -> float:
 
     Day 0 uses ``tau0``, day 1 ``tau0/2``, day 9 ``tau0/10`` ...  ``tau0`` may be
     expressed relative to the Q spread (see the module docstring and
-    :func:`exploration_temperature`).
+    :func:`absolute_temperature`).
     """
     if isinstance(day, bool) or not isinstance(day, numbers.Integral):
         if isinstance(day, numbers.Real) and float(day).is_integer():
@@ -96,17 +95,6 @@ def absolute_temperature(tau_rel: float, spread: float) -> float:
     if spread == 0.0:
         return float("inf")
     return tau_rel * spread
-
-
-def exploration_temperature(day: int, tau0: float, spread: float) -> float:
-    """Absolute Boltzmann temperature for ``day``: ``tau0/(day+1) * spread``.
-
-    Convenience for the daily controller::
-
-        tau = exploration_temperature(day, tau0=1.0, spread=model.q_spread_)
-        u = model.boltzmann(x[None, :], tau, rng)[0]
-    """
-    return absolute_temperature(harmonic_temperature(day, tau0), spread)
 
 
 def boltzmann_probabilities(q_values, tau: float) -> np.ndarray:

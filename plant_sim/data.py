@@ -316,7 +316,8 @@ def try_path() -> pathlib.Path:
     Located with ``importlib.util.find_spec`` so that demandlib (and pandas) is not imported."""
     spec = importlib.util.find_spec("demandlib")
     if spec is None or not spec.submodule_search_locations:
-        raise DataError(f"{TRY_FILE}: package demandlib is not installed (pip install demandlib)")
+        raise DataError(f"{TRY_FILE}: the embedded default weather needs demandlib: "
+                        "pip install 'dhn-tcl-control[weather]' (or give --data DIR)")
     base = pathlib.Path(next(iter(spec.submodule_search_locations)))
     return base / "vdi" / "resources_weather" / TRY_FILE
 

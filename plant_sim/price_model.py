@@ -235,11 +235,6 @@ def save_json(model: PriceModel, path: Path) -> None:
     path.write_text(_dumps(to_dict(model)) + "\n", encoding="utf-8")
 
 
-def load_json(path: Path) -> PriceModel:
-    """Read parameters written by :func:`save_json`."""
-    return from_dict(json.loads(path.read_text(encoding="utf-8")))
-
-
 def default_json_text() -> str:
     """Text of the packaged ``plant_sim/default_data/price_model.json``."""
-    return (resources.files("plant_sim") / "default_data" / DEFAULT_JSON).read_text(encoding="utf-8")
+    return (resources.files("dhn.plant_sim") / "default_data" / DEFAULT_JSON).read_text(encoding="utf-8")

@@ -8,7 +8,6 @@ from sklearn.exceptions import NotFittedError
 from dhn.aggregator.exploration import (
     absolute_temperature,
     boltzmann_probabilities,
-    exploration_temperature,
     harmonic_temperature,
     q_spread,
 )
@@ -435,4 +434,4 @@ def test_q_spread_and_temperature_scaling():
     assert absolute_temperature(0.5, 3.0) == 1.5
     assert absolute_temperature(0.0, 3.0) == 0.0
     assert absolute_temperature(1.0, 0.0) == np.inf
-    assert exploration_temperature(1, 2.0, 3.0) == 3.0
+    assert absolute_temperature(harmonic_temperature(1, 2.0), 3.0) == 3.0
