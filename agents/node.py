@@ -34,8 +34,9 @@ import numpy as np  # noqa: E402
 from dhn.agents.bids import BidCurve  # noqa: E402
 from dhn.agents.pool import AgentPool  # noqa: E402
 from dhn.agents.tcl import corner_priority, valve_open  # noqa: E402
-from dhn.bus.protocol import (DEFAULT_ENDPOINT, DEFAULT_PREFIX, BusError, Keys, Malformed, close_all, decode,  # noqa: E402
-                        encode, env_default, is_put, open_node_session, safe_callback)
+from dhn.bus.keys import DEFAULT_PREFIX, Keys  # noqa: E402
+from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback  # noqa: E402
+from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session  # noqa: E402
 from dhn.bus.security import parse_ids  # noqa: E402
 from dhn.bus.readings import Readings  # noqa: E402
 

@@ -25,8 +25,9 @@ import numpy as np
 
 from dhn.agents.tcl import valve_open
 from dhn.aggregator.concentrator import concentrate_steps
-from dhn.bus.protocol import (DEFAULT_ENDPOINT, DEFAULT_PREFIX, BusError, Keys, Malformed, close_all, decode, encode,
-                        env_default, is_put, open_node_session, safe_callback)
+from dhn.bus.keys import DEFAULT_PREFIX, Keys
+from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback
+from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session
 from dhn.bus.security import format_ids, parse_ids
 
 log = logging.getLogger("dhn.concentrator")

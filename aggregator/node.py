@@ -24,8 +24,9 @@ import numpy as np
 from dhn.agents.bids import BidCurve
 from dhn.agents.tcl import valve_open
 from dhn.aggregator.journal import snapshot
-from dhn.bus.protocol import (BusError, Keys, Malformed, close_all, decode, encode, env_default, is_put, open_node_session,
-                        safe_callback)
+from dhn.bus.keys import Keys
+from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback
+from dhn.bus.session import close_all, env_default, is_put, open_node_session
 from dhn.bus.readings import Readings
 from dhn.plant_sim.node import add_run_args, setup_node, write_result
 

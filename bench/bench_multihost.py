@@ -34,7 +34,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from dhn.bus.protocol import free_tcp_port, wait_listening  # noqa: E402
+from dhn.bus.session import free_tcp_port, wait_listening  # noqa: E402
 from dhn.launch.swarm import child_env  # noqa: E402
 
 

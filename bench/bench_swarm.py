@@ -97,7 +97,8 @@ def main() -> int:
     ap.add_argument("--valve-confirm", default="every", choices=("every", "change"))
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON line too")
     a = ap.parse_args()
-    from dhn.bus.protocol import Keys, free_tcp_port, open_session, wait_listening
+    from dhn.bus.keys import Keys
+    from dhn.bus.session import free_tcp_port, open_session, wait_listening
     from dhn.launch.swarm import child_env
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = f"bench{uuid.uuid4().hex[:8]}"

@@ -37,7 +37,7 @@ from bench_swarm import _cpu_of  # noqa: E402  (CPU seconds of a set of processe
 
 def worker(connect: str, prefix: str, index: int, target: str) -> int:
     """A client: on every tick, one answer `{k, i}` on <prefix>/<target>/<i>; leaves on tick -1."""
-    from dhn.bus.protocol import open_session
+    from dhn.bus.session import open_session
     s = open_session(connect)
     pub = s.declare_publisher(f"{prefix}/{target}/{index}")
     done = threading.Event()
@@ -59,7 +59,7 @@ def worker(connect: str, prefix: str, index: int, target: str) -> int:
 
 def relay(connect: str, prefix: str, n: int) -> int:
     """Collects the N answers to tick k, then sends one message `{k}` to the coordinator."""
-    from dhn.bus.protocol import open_session
+    from dhn.bus.session import open_session
     s = open_session(connect)
     pub = s.declare_publisher(f"{prefix}/relayed")
     lock = threading.Lock()
@@ -92,7 +92,7 @@ def relay(connect: str, prefix: str, n: int) -> int:
 def coordinate(connect: str, prefix: str, n: int, cycles: int, use_relay: bool, payload_bytes: int,
                cpu_now=lambda: 0.0) -> dict:
     """Run the lockstep; the cycle times and the CPU seconds (`cpu_now`) spent from the first tick to the last."""
-    from dhn.bus.protocol import open_session
+    from dhn.bus.session import open_session
     s = open_session(connect)
     alive = set()
     ready = threading.Event()
@@ -155,7 +155,7 @@ def main() -> int:
         return worker(a.worker[0], a.worker[1], int(a.worker[2]), a.worker[3])
     if a.relay_node:
         return relay(a.relay_node[0], a.relay_node[1], int(a.relay_node[2]))
-    from dhn.bus.protocol import free_tcp_port, wait_listening
+    from dhn.bus.session import free_tcp_port, wait_listening
     from dhn.launch.swarm import child_env
     env = child_env()
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"

@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
             if a.zenoh_config is not None:   # common.bus.open_session reads it
                 import os
 
-                from dhn.bus.protocol import ZENOH_CONFIG_ENV, ConfigError, session_config
+                from dhn.bus.session import ZENOH_CONFIG_ENV, ConfigError, session_config
                 try:
                     session_config(config_file=a.zenoh_config)
                 except ConfigError as e:

@@ -12,7 +12,9 @@ import sys
 import threading
 import time
 
-from dhn.bus.protocol import BusError, Keys, Malformed, decode, is_put, open_session, safe_callback
+from dhn.bus.keys import Keys
+from dhn.bus.messages import BusError, Malformed, decode, safe_callback
+from dhn.bus.session import is_put, open_session
 
 
 class MonitorState:

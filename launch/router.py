@@ -15,8 +15,8 @@ import signal
 import sys
 import threading
 
-from dhn.bus.protocol import (DEFAULT_ENDPOINT, ConfigError, env_default, prepare_runtime, session_config,
-                        zenoh_error_text)
+from dhn.bus.session import (DEFAULT_ENDPOINT, ConfigError, env_default, prepare_runtime, session_config,
+                             zenoh_error_text)
 
 log = logging.getLogger("dhn.router")
 

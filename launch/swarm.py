@@ -27,7 +27,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dhn.bus.protocol import ZENOH_CONFIG_ENV
+from dhn.bus.session import ZENOH_CONFIG_ENV
 
 REPO = Path(__file__).resolve().parents[1]
 log = logging.getLogger("dhn.swarm")
@@ -133,7 +133,7 @@ def _wait(p: subprocess.Popen, timeout: float) -> None:
 
 
 def _port_in_use(endpoint: str) -> bool:
-    from dhn.bus.protocol import endpoint_host_port
+    from dhn.bus.session import endpoint_host_port
     host, port = endpoint_host_port(endpoint)
     with socket.socket() as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -158,7 +158,7 @@ def _run_args(cfg) -> list[str]:
 
 
 def child_env() -> dict:
-    from dhn.bus.protocol import SINGLE_THREAD_RUNTIME
+    from dhn.bus.session import SINGLE_THREAD_RUNTIME
     env = os.environ.copy()
     env.setdefault("ZENOH_RUNTIME", SINGLE_THREAD_RUNTIME)
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -213,7 +213,7 @@ def parse_zenoh_config_options(values: list[str] | None) -> dict[str, str]:
 
 def user_zenoh_configs(opt: SwarmOptions, n_proc: int) -> ZenohConfigs:
     """The configs of --zenoh-config (with --router), each checked to load as a zenoh config; InputError."""
-    from dhn.bus.protocol import ConfigError, session_config
+    from dhn.bus.session import ConfigError, session_config
     from dhn.launch.simulate import InputError
     roles = dict(opt.zenoh_config)
     if not roles:
@@ -265,7 +265,7 @@ def concentrator_groups(n_buildings: int, opt: SwarmOptions) -> list[tuple[str, 
 def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = False) -> tuple[dict, dict, dict]:
     """Run the swarm arm (or continue it from its folder's records); returns (plant records, aggregator
     records, info)."""
-    from dhn.bus.protocol import wait_listening
+    from dhn.bus.session import wait_listening
     from dhn.bus.security import agent_ids, format_ids
     from dhn.plant_sim.checkpoint import latest_step
     py = sys.executable

@@ -26,8 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dhn.bus.protocol import (DEFAULT_ENDPOINT, DEFAULT_PREFIX, MAX_STEP, BusError, Keys, Malformed, close_all, decode,
-                        encode, env_default, is_put, open_node_session, safe_callback)
+from dhn.bus.keys import DEFAULT_PREFIX, Keys
+from dhn.bus.messages import MAX_STEP, BusError, Malformed, decode, encode, safe_callback
+from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session
 from dhn.bus.security import parse_ids
 
 log = logging.getLogger("dhn.plant")

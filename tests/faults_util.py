@@ -115,7 +115,8 @@ class Observer:
     """
 
     def __init__(self, endpoint: str, prefix: str, valves: bool = True):
-        from dhn.bus.protocol import Keys, open_session
+        from dhn.bus.keys import Keys
+        from dhn.bus.session import open_session
         self.keys = Keys(prefix)
         self.lock = threading.Lock()
         self.readings: dict[int, tuple] = {}
@@ -135,7 +136,7 @@ class Observer:
             self.subs.append(self.s.declare_subscriber(k.valves, self._on_valve))
 
     def _on_readings(self, x) -> None:
-        from dhn.bus.protocol import decode
+        from dhn.bus.messages import decode
         m = decode(x.payload, "readings")
         with self.lock:
             self.readings[m["k"]] = (time.monotonic(), m["air_c"], m["unhosted"], m["cleared_k"], m["final"])
@@ -143,25 +144,25 @@ class Observer:
                 self.last_k = max(self.last_k, m["k"])
 
     def _on_clearing(self, x) -> None:
-        from dhn.bus.protocol import decode
+        from dhn.bus.messages import decode
         m = decode(x.payload, "clearing")
         with self.lock:
             self.clearings[m["k"]] = (time.monotonic(), m["award"], m["bids"], m["missing"])
 
     def _on_valve(self, x) -> None:
-        from dhn.bus.protocol import decode
+        from dhn.bus.messages import decode
         m = decode(x.payload, "valve")
         with self.lock:
             self.valves[(m["k"], m["id"])] = m["mode"]
 
     def _on_status(self, x) -> None:
-        from dhn.bus.protocol import decode
+        from dhn.bus.messages import decode
         m = decode(x.payload, "plant_status")
         with self.lock:
             self.plant_states.append((time.monotonic(), m["state"], m["k"]))
 
     def _on_alive(self, x) -> None:
-        from dhn.bus.protocol import is_put
+        from dhn.bus.session import is_put
         key = str(x.key_expr)[len(self.keys.prefix) + 1:]
         with self.lock:
             put = is_put(x)
@@ -231,7 +232,7 @@ class Observer:
             pickle.dump(data, f)
 
     def close(self) -> None:
-        from dhn.bus.protocol import close_all
+        from dhn.bus.session import close_all
         close_all(self.s, self.subs)
 
 

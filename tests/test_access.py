@@ -26,7 +26,9 @@ import numpy as np
 import pytest
 
 from dhn.bus import security
-from dhn.bus.protocol import Keys, decode, encode, free_tcp_port, open_session, wait_listening
+from dhn.bus.keys import Keys
+from dhn.bus.messages import decode, encode
+from dhn.bus.session import free_tcp_port, open_session, wait_listening
 from tests.test_swarm import _healthy, _marker, _simulate, _wait_gone, assert_same_daily
 
 REPO = Path(__file__).resolve().parents[1]

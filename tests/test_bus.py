@@ -11,8 +11,9 @@ from pathlib import Path
 import msgpack
 import pytest
 
-from dhn.bus.protocol import (COMMON, SCHEMAS, SUBSCHEMAS, VERSION, BusError, Keys, Malformed, decode, encode,
-                        free_tcp_port, safe_callback, wait_listening)
+from dhn.bus.keys import Keys
+from dhn.bus.messages import COMMON, SCHEMAS, SUBSCHEMAS, VERSION, BusError, Malformed, decode, encode, safe_callback
+from dhn.bus.session import free_tcp_port, wait_listening
 from tests.test_swarm import assert_same_daily, stop_processes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,6 +50,21 @@ def test_every_kind_round_trips_bit_exactly():
             assert m[f] == v
     x = 0.1 + 0.2   # msgpack float64: not rounded on the way
     assert decode(encode("valve", x, k=0, id=0, open=False, mode="thermostat"), "valve")["t"] == x
+
+
+def test_encode_writes_the_plain_msgpack_map():
+    """The wire format: encode gives exactly the bytes msgpack.packb(use_bin_type=True) gives for the map
+    {v, kind, t, **fields} (keys in that order, float64 floats), for every kind; a numpy float64 goes out as its
+    float, bit for bit."""
+    import numpy as np
+    for kind, fields in SAMPLES.items():
+        assert encode(kind, 180.0, **fields) == msgpack.packb({"v": VERSION, "kind": kind, "t": 180.0, **fields},
+                                                              use_bin_type=True), kind
+    x = np.float64(0.1) + np.float64(0.2)
+    b = encode("bid", x, k=0, id=0, mode="market", breaks=[np.float64(1 / 3)], levels=[x, 0.0])
+    assert b == msgpack.packb({"v": 1, "kind": "bid", "t": float(x), "k": 0, "id": 0, "mode": "market",
+                               "breaks": [1 / 3], "levels": [float(x), 0.0]}, use_bin_type=True)
+    assert decode(b, "bid")["levels"][0] == 0.1 + 0.2
 
 
 @pytest.mark.parametrize("payload, why", [
@@ -135,8 +151,9 @@ def test_agent_process_imports_stay_light():
     mods = {line.rsplit("|", 1)[-1].strip().split(".")[0] for line in p.stderr.splitlines() if "|" in line}
     assert not mods & {"scipy", "sklearn", "numba", "llvmlite", "matplotlib", "pandas"}
     full = {line.rsplit("|", 1)[-1].strip() for line in p.stderr.splitlines() if "|" in line}
-    project = {".".join(m.split(".")[:2]) for m in full if m.startswith("dhn.")}
-    assert project <= {"dhn.agents", "dhn.bus", "dhn.physics", "dhn.substation"}, project
+    project = {m if m.startswith("dhn.bus.") else ".".join(m.split(".")[:2]) for m in full if m.startswith("dhn.")}
+    assert project <= {"dhn.agents", "dhn.bus", "dhn.bus.keys", "dhn.bus.messages", "dhn.bus.session",
+                       "dhn.bus.security", "dhn.bus.readings", "dhn.physics", "dhn.substation"}, project
 
 
 # ---------------------------------------------------------------------------------------------- live bus
@@ -207,7 +224,7 @@ s.close()
 
 
 def _zenoh_session(ep: str):
-    from dhn.bus.protocol import open_session
+    from dhn.bus.session import open_session
     return open_session(ep, timeout_s=10.0)
 
 

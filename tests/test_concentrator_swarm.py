@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from dhn.aggregator.concentrator_node import StepBids
-from dhn.bus.protocol import free_tcp_port, wait_listening
+from dhn.bus.session import free_tcp_port, wait_listening
 from dhn.bus.security import parse_ids
 from tests.test_swarm import REPO, _marker, _wait_gone
 

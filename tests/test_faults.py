@@ -28,7 +28,7 @@ import time
 import numpy as np
 import pytest
 
-from dhn.bus.protocol import free_tcp_port, wait_listening
+from dhn.bus.session import free_tcp_port, wait_listening
 from tests.faults_util import (NetNs, NetNsUnavailable, Observer, Procs, agent_args, kill9, load, marker,
                                netns_unavailable, run_args, spans, start_core, wait_gone, went_away)
 
@@ -174,7 +174,8 @@ def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
     """SIGKILL the router mid-run, start a new one on the same endpoint a few seconds later: the zenoh client
     sessions of every node reconnect by themselves and re-declare what they had declared; the agents fail over to
     their thermostats (no cleared priority) and come back to the market; the run completes."""
-    from dhn.bus.protocol import open_session, is_put, Keys
+    from dhn.bus.keys import Keys
+    from dhn.bus.session import is_put, open_session
     prefix = marker("fr")
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     procs = Procs(tmp_path)

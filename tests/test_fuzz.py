@@ -34,9 +34,11 @@ import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from dhn.bus import protocol as bus
-from dhn.bus.protocol import (COMMON, MAX_BUILDINGS, SCHEMAS, SUBSCHEMAS, VERSION, BusError, Keys, decode, encode,
-                        free_tcp_port, max_payload_bytes, wait_listening)
+from dhn.bus import messages as bus
+from dhn.bus.keys import Keys
+from dhn.bus.messages import (COMMON, MAX_BUILDINGS, SCHEMAS, SUBSCHEMAS, VERSION, BusError, decode, encode,
+                              max_payload_bytes)
+from dhn.bus.session import free_tcp_port, wait_listening
 from tests.test_swarm import stop_processes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -513,24 +515,64 @@ def test_malformed_messages_of_every_kind_raise_bus_error(kind, data):
 @pytest.mark.parametrize("kind", KINDS)
 @FUZZ
 @given(data=st.data())
-def test_the_fast_path_takes_only_what_every_field_checker_takes(kind, data):
-    """decode's compiled fast path (common/bus.py, _fast_path) accepts a map only if each field's own checker
-    accepts that field unchanged: the two ways through the same tables never disagree."""
+def test_decode_takes_only_what_the_tables_allow(kind, data):
+    """What decode accepts obeys every row of the documented tables (SCHEMAS, RANGES, LENGTHS, ENUMS, read back
+    from the typed schemas in dhn/bus/messages.py): each field there (or nil where allowed) with exactly its type,
+    in range, of its length, one of its values; the schemas and the tables the protocol document and clients
+    read never disagree."""
     if data.draw(st.booleans()):
-        m = data.draw(valid(kind))
+        payload = pack(data.draw(valid(kind)))
     else:
-        try:
-            m = msgpack.unpackb(data.draw(malformed(kind))[0], raw=False, strict_map_key=False)
-        except Exception:
-            return
-    if type(m) is not dict or bus._FAST[kind](m) is not None:
+        payload = data.draw(malformed(kind))[0]
+    try:
+        got = decode(payload, kind, n=N)
+    except BusError:
         return
-    for f, _t, _lo, _hi, _lmin, _lmax, _enum, opt, check, _spec in bus._COMPILED[kind]:
-        assert f in m
-        if m[f] is None:
-            assert opt, f
+    raw = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    assert type(raw) is dict and raw["v"] == VERSION and raw["kind"] == kind
+    _obeys_tables(kind, raw, got)
+
+
+def _obeys_tables(kind: str, raw: dict, got: dict) -> None:
+    """raw (the map on the wire) and got (what decode returned) against the tables of `kind`, field by field."""
+    cls = {"float": (float, int), "int": (int,), "bool": (bool,), "str": (str,), "award": (str,), "map": (dict,)}
+    for f in _fields(kind):
+        if f in ("v", "kind"):
+            continue
+        t, opt = _spec(kind, f)
+        v = raw.get(f)
+        if v is None:
+            assert opt and got[f] is None, f
+            continue
+        if t.startswith("list"):
+            assert type(v) is list, f
+            items, el = v, {"list[float]": "float", "list[int]": "int", "list[map]": "map"}[t]
         else:
-            assert pack(check(m[f])) == pack(m[f]), f      # the same value of the same types
+            items, el = [v], t
+        for x in items:
+            assert type(x) in cls[el], (f, x)
+            if el in ("int", "float"):
+                lo, hi = _range(kind, f)
+                assert lo <= x <= hi, (f, x)
+        if t in ("str", "award") or t.startswith("list"):
+            if _enum(kind, f):
+                assert v in _enum(kind, f), (f, v)
+            else:
+                lmin, lmax = _lens(kind, f)
+                assert lmin <= len(v) <= lmax, (f, len(v))
+        if t == "award":
+            assert not v.strip("10-"), f
+        if t == "float":
+            assert type(got[f]) is float and got[f] == v, f
+        elif t == "map":
+            _obeys_tables(f, v, got[f])
+        elif t == "list[map]":
+            for x, y in zip(v, got[f]):
+                _obeys_tables(f.rstrip("s"), x, y)
+        elif t == "list[float]":
+            assert all(type(y) is float for y in got[f]) and got[f] == v, f
+        else:
+            assert got[f] == v, f
 
 
 def test_limits_scale_with_the_plant():
@@ -928,7 +970,7 @@ def build_corpus() -> tuple[list[tuple], dict[str, collections.Counter]]:
 def test_swarm_under_malformed_traffic_completes_equal_to_simulate_and_counts_it(tmp_path):
     import zenoh
 
-    from dhn.bus.protocol import open_session
+    from dhn.bus.session import open_session
     from dhn.launch.simulate import RunConfig, simulate
     from dhn.launch.swarm import child_env
     from tests.test_swarm import assert_same_daily

@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from dhn.aggregator.journal import Journal, JournalError, restore, snapshot
-from dhn.bus.protocol import Keys, decode, open_session
+from dhn.bus.keys import Keys
+from dhn.bus.messages import decode
+from dhn.bus.session import open_session
 from tests.test_access import _find_monitor_config
 from tests.test_swarm import (REPO, _cmdline, _marker, _procs_with, _simulate, _swarm_cmd, _wait_gone,
                               assert_same_daily)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dhn.bus.protocol import free_tcp_port, wait_listening
+from dhn.bus.session import free_tcp_port, wait_listening
 
 REPO = Path(__file__).resolve().parents[1]
 HEAVY_LIBS = ("/scipy/", "/scipy.libs/", "/sklearn/", "/scikit_learn.libs/", "/numba/", "/llvmlite/", "/matplotlib/",
@@ -263,7 +263,9 @@ def test_swarm_interrupted_leaves_no_process(tmp_path, how):
 def test_agents_fail_over_to_their_thermostats_and_back(tmp_path):
     """The aggregator dies: the plant goes on (bounded waits), the agents switch to their hysteresis thermostats
     after 2 dispatch intervals without a clearing; a new aggregator joins and they return to the market."""
-    from dhn.bus.protocol import Keys, decode, open_session
+    from dhn.bus.keys import Keys
+    from dhn.bus.messages import decode
+    from dhn.bus.session import open_session
     from dhn.launch.swarm import child_env
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = _marker()
