@@ -35,7 +35,7 @@ from dhn.agents.bids import BidCurve  # noqa: E402
 from dhn.agents.pool import AgentPool  # noqa: E402
 from dhn.agents.tcl import corner_priority, valve_open  # noqa: E402
 from dhn.bus.keys import DEFAULT_PREFIX, Keys  # noqa: E402
-from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback  # noqa: E402
+from dhn.bus.messages import BusError, Malformed, decode, decode_message, encode, safe_callback  # noqa: E402
 from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session  # noqa: E402
 from dhn.bus.security import parse_ids  # noqa: E402
 from dhn.bus.readings import Readings  # noqa: E402
@@ -56,6 +56,7 @@ class AgentNode:
         if valve_timing not in ("prompt", "deferred"):
             raise ValueError(f"valve timing {valve_timing!r}")
         self.prompt = valve_timing == "prompt"
+        self.want: list[int] | None = None      # the building ids to ask the plant for; None: any `count` free
         self.clearing_from: str | None = None   # a concentrator's name: take the clearing it forwards
         self.confirm = "every"                  # market valve commands: every step, or on "change" only
         self.plant_gone_since: float | None = None
@@ -72,12 +73,11 @@ class AgentNode:
         self.failover = False
         self._flow_outdoor_c = None
         self.stats = {"bids": 0, "valves": 0, "failover_steps": 0, "clearings": 0}
+        self.pub_bid: list = []                 # one publisher per hosted building (declared on joining)
+        self.pub_valve: list = []
         self._entities = []
 
     # ------------------------------------------------------------------ joining
-    want: list[int] | None = None
-    """The building ids to ask the plant for (the join's `want`); None: any `count` free buildings."""
-
     def join(self, timeout_s: float = 60.0) -> bool:
         """Ask the plant for `count` free buildings, or for exactly the `want` ids; True once some were given.
 
@@ -146,28 +146,28 @@ class AgentNode:
 
     # ------------------------------------------------------------------ bus callbacks
     def on_readings(self, sample) -> None:
-        m = decode(sample.payload, "readings", n=self.n)   # n: the joined plant's
-        if m["n"] != self.n:
+        m = decode_message(sample.payload, "readings", n=self.n)   # n: the joined plant's
+        if m.n != self.n:
             raise BusError(f"readings: n={m['n']}, joined a plant of {self.n} buildings")
-        air_all = m["air_c"]
-        r = Readings(air_c=np.array([air_all[i] for i in self.ids]), outdoor_c=m["outdoor_c"],
-                     supply_c=m["supply_c"], return_c=m["return_c"], chp_kw=m["chp_kw"],
-                     chp_delta_t_k=m["chp_delta_t_k"])
-        k, t = m["k"], m["t"]
+        air_all = m.air_c
+        r = Readings(air_c=np.array([air_all[i] for i in self.ids]), outdoor_c=m.outdoor_c,
+                     supply_c=m.supply_c, return_c=m.return_c, chp_kw=m.chp_kw,
+                     chp_delta_t_k=m.chp_delta_t_k)
+        k, t = m.k, m.t
         pool = self.pool
         with self.lock:
-            if not self.prompt and m["cleared_priority"] is not None:
-                self._valves_for(m["cleared_k"], t, m["cleared_priority"], every=m["final"])
-            if m["final"]:
+            if not self.prompt and m.cleared_priority is not None:
+                self._valves_for(m.cleared_k, t, m.cleared_priority, every=m.final)
+            if m.final:
                 return
-            if not m["market"]:
+            if not m.market:
                 self._publish_valves(k, t, pool.thermostat(r), "thermostat")
                 return
             if self.last_clear_k is None:
                 self.last_clear_k = k - 1        # a newcomer gives the market its chance
             # the last cleared priority heard: directly, or relayed by the plant in its readings (zenoh orders
             # messages per publisher only, so a clearing may arrive after the next readings)
-            heard = max(self.last_clear_k, m["cleared_k"])
+            heard = max(self.last_clear_k, m.cleared_k)
             failover = k - heard > FAILOVER_AFTER
             if failover != self.failover:
                 log.warning("agent %s: %s at step %d", self.name,
@@ -197,13 +197,13 @@ class AgentNode:
             self.stats["bids"] += len(self.ids)
 
     def on_clearing(self, sample) -> None:
-        m = decode(sample.payload, "clearing", n=self.n)   # one award entry per building
-        k = m["k"]
+        m = decode_message(sample.payload, "clearing", n=self.n)   # one award entry per building
+        k = m.k
         with self.lock:
             self.stats["clearings"] += 1
             if self.last_clear_k is None or k > self.last_clear_k:
                 self.last_clear_k = k
-            self._valves_for(k, m["t"], m["priority"])
+            self._valves_for(k, m.t, m.priority)
 
     def _valves_for(self, k: int, t: float, priority: float, every: bool = False) -> None:
         """Valve commands of step k from the bid of step k and its cleared priority (once per step)."""
@@ -216,8 +216,8 @@ class AgentNode:
             del self.bid_state[old]
 
     def on_status(self, sample) -> None:
-        m = decode(sample.payload, "plant_status", n=self.n)
-        if m["state"] in ("done", "stopped"):
+        m = decode_message(sample.payload, "plant_status", n=self.n)
+        if m.state in ("done", "stopped"):
             self.stop.set()
 
     def _publish_valves(self, k: int, t: float, valves: np.ndarray, mode: str, every: bool = False) -> None:
