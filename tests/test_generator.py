@@ -188,3 +188,19 @@ def test_cli_exit_2_one_line_in_a_subprocess(tmp_path):
     r = _dhn("scenario", "--buildings", "10")
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and "--out" in r.stderr
+
+
+def test_scenario_writer_writes_toml_for_numpy_values():
+    """The writer is a TOML library's: numpy scalars become plain TOML numbers, not `np.float64(1.5)`."""
+    import tomllib
+
+    import numpy as np
+
+    from dhn.plant_sim.scenario import DEFAULT_SCENARIO_PATH, load_scenario, paper_scenario_doc, scenario_to_toml
+    doc = paper_scenario_doc(12, load_scenario(DEFAULT_SCENARIO_PATH).pipe_types)
+    doc["chp"]["eta"] = np.float64(0.97)
+    doc["nodes"][0]["x"] = np.float32(1.5)
+    text = scenario_to_toml(doc)
+    assert "np." not in text
+    back = tomllib.loads(text)
+    assert back["chp"]["eta"] == 0.97 and back["nodes"][0]["x"] == 1.5
