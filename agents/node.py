@@ -36,6 +36,7 @@ from dhn.agents.pool import AgentPool  # noqa: E402
 from dhn.agents.tcl import corner_priority, valve_open  # noqa: E402
 from dhn.bus.keys import DEFAULT_PREFIX, Keys  # noqa: E402
 from dhn.bus.messages import BusError, Malformed, decode, decode_message, encode, safe_callback  # noqa: E402
+from dhn.bus.node_cli import setup_logging  # noqa: E402
 from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session  # noqa: E402
 from dhn.bus.security import parse_ids  # noqa: E402
 from dhn.bus.readings import Readings  # noqa: E402
@@ -371,8 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         print("agents.node: error: --valve-confirm change: only with --valve-timing deferred (a plant that waits "
               "for every command needs one each step)", file=sys.stderr)
         return 2
-    logging.basicConfig(level=logging.DEBUG if a.verbose else logging.WARNING,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    setup_logging(a.verbose, logging.WARNING)
     if a.count < 1 or a.processes < 1:
         print("agents.node: --count and --processes must be >= 1", file=sys.stderr)
         return 2

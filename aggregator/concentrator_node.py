@@ -27,6 +27,7 @@ from dhn.agents.tcl import valve_open
 from dhn.aggregator.concentrator import concentrate_steps
 from dhn.bus.keys import DEFAULT_PREFIX, Keys
 from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback
+from dhn.bus.node_cli import setup_logging
 from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session
 from dhn.bus.security import format_ids, parse_ids
 
@@ -95,6 +96,7 @@ class ConcentratorNode:
         self.first_bid_at: dict[int, float] = {}
         self.stats = {"curves": 0, "missed_bids": 0, "clearings_forwarded": 0, "late_bids": 0, "awards": 0}
         self.spec = format_ids(ids)
+        self.pub_curve = self.pub_down = self.pub_award = None   # declared by declare()
         self._entities = []
 
     def declare(self) -> None:
@@ -217,8 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run-id", default="", help="tag of the swarm run that started this process")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if a.verbose else logging.WARNING,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    setup_logging(a.verbose, logging.WARNING)
     try:
         ids = sorted(parse_ids(a.buildings))
         keys = Keys(a.prefix)

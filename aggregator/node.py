@@ -28,7 +28,8 @@ from dhn.bus.keys import Keys
 from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback
 from dhn.bus.session import close_all, env_default, is_put, open_node_session
 from dhn.bus.readings import Readings
-from dhn.plant_sim.node import add_run_args, setup_node, write_result
+from dhn.bus.node_cli import add_run_args, setup_node
+from dhn.plant_sim.node import write_result
 
 log = logging.getLogger("dhn.aggregator")
 
@@ -66,6 +67,9 @@ class AggregatorNode:
             self.started = True
             self.k = resumed.step + 1
             self.stats["resumes"] = 1
+        self._missing = 0               # bids (or curves' bids) missing from the last clearing
+        self._same_day = False          # resumed after a gap within the journal's day: that day is open already
+        self.pub_clearing = self.pub_setpoint = self.pub_status = None   # declared by declare()
         self._entities = []
 
     def declare(self) -> None:
@@ -251,7 +255,7 @@ class AggregatorNode:
         if not self.started and not m["quarter_start"]:
             # joining a run in progress (a restarted aggregator): open the current day and quarter
             log.warning("aggregator: joining the run at step %d (day %d, quarter %d)", k, m["day"], m["quarter"])
-            if not getattr(self, "_same_day", False):
+            if not self._same_day:
                 logic.begin_day(m["day"], r.air_c)
             self._begin_quarter(m, r)
         self.started = True

@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 
+from dhn.bus.node_cli import setup_logging
 from dhn.bus.session import (DEFAULT_ENDPOINT, ConfigError, env_default, prepare_runtime, session_config,
                              zenoh_error_text)
 
@@ -33,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run-id", default="", help="tag of the swarm run that started this process (unused)")
     a = ap.parse_args(argv)
     listen = a.listen or [env_default("LISTEN", DEFAULT_ENDPOINT)]
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    setup_logging(False)
     # the router forwards every node's traffic: zenoh's own multi-threaded runtime, so that one subscriber slow to
     # take a large message (BLOCK congestion control) cannot stall the forwarding to every other session
     os.environ["ZENOH_RUNTIME"] = os.environ.get("DHN_ROUTER_RUNTIME", "()")

@@ -26,9 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dhn.bus.keys import DEFAULT_PREFIX, Keys
+from dhn.bus.keys import Keys
 from dhn.bus.messages import MAX_STEP, BusError, Malformed, decode, encode, safe_callback
-from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session
+from dhn.bus.node_cli import add_run_args, setup_node
+from dhn.bus.session import close_all, env_default, is_put, open_node_session
 from dhn.bus.security import parse_ids
 
 log = logging.getLogger("dhn.plant")
@@ -36,50 +37,7 @@ QUARTERS_PER_DAY = 96
 
 
 # ---------------------------------------------------------------------------------------------- run options
-def _date(s: str) -> dt.date:
-    return dt.date.fromisoformat(s)
-
-
-def add_run_args(ap: argparse.ArgumentParser) -> None:
-    """Run options shared by the plant and aggregator nodes (defaults from DHN_* environment variables)."""
-    ap.add_argument("--connect", default=env_default("ROUTER", DEFAULT_ENDPOINT), help="zenoh router endpoint")
-    ap.add_argument("--prefix", default=env_default("PREFIX", DEFAULT_PREFIX))
-    ap.add_argument("--controller", choices=("default", "random", "fqi"), default=env_default("CONTROLLER", "default"))
-    ap.add_argument("--objective", choices=("arbitrage", "peak"), default=env_default("OBJECTIVE", "arbitrage"))
-    ap.add_argument("--days", type=int, default=env_default("DAYS", 1, int))
-    ap.add_argument("--start", type=_date, default=env_default("START", dt.date(2014, 1, 1), _date))
-    ap.add_argument("--buildings", type=int, default=env_default("BUILDINGS", None, int))
-    ap.add_argument("--seed", type=int, default=env_default("SEED", 0, int))
-    ap.add_argument("--data", type=Path, default=env_default("DATA", None, Path))
-    ap.add_argument("--scenario", type=Path, default=env_default("SCENARIO", None, Path))
-    ap.add_argument("--plant-dt", type=float, default=env_default("PLANT_DT", 60.0, float))
-    ap.add_argument("--dispatch-dt", type=float, default=env_default("DISPATCH_DT", 60.0, float))
-    ap.add_argument("--result", type=Path, default=env_default("RESULT", None, Path),
-                    help="write this node's records here (pickle) at the end of the run")
-    ap.add_argument("--run-id", default="", help="tag of the swarm run that started this process")
-    ap.add_argument("-v", "--verbose", action="store_true")
-
-
-def load_run(a):
-    """(inputs, scenario, start_row) as launch.simulate.prepare loads them (the launcher validated them)."""
-    from dhn.plant_sim.catalog import load_data_and_scenario
-    inputs, scenario = load_data_and_scenario(a.data, a.scenario, a.buildings)
-    start_row = inputs.row_of(a.start)
-    if inputs.days_available(a.start) < a.days:
-        raise ValueError(f"--days: the data holds only {inputs.days_available(a.start)} days from {a.start}")
-    return inputs, scenario, start_row
-
-
-def setup_node(a, who: str):
-    """A node process's logging (-v: debug), then its run's inputs: ((inputs, scenario, start_row), 0), or
-    (None, 2) after a one-line error naming `who`."""
-    logging.basicConfig(level=logging.DEBUG if a.verbose else logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
-    try:
-        return load_run(a), 0
-    except Exception as e:
-        print(f"{who}: error: {e}", file=sys.stderr)
-        return None, 2
+# the command line both nodes share (run options, logging, the run's inputs): dhn.bus.node_cli
 
 
 def write_result(path: Path | None, result: dict) -> None:
@@ -152,6 +110,14 @@ class PlantNode:
         self.wait_s: list[float] = []       # readings published -> valves in hand
         self.wake_s: list[float] = []       # clearing received (callback) -> main thread running on it
         self._t_clearing = 0.0
+        # set for the run by run() (and declare()): None or empty until then
+        self.pub_readings = self.pub_status = None
+        self.dispatch_per_q = 0                       # dispatch steps per quarter-hour
+        self.n_steps = 0                              # dispatch steps of the whole run
+        self.rec = None                               # plant_sim.recorder.QuarterRecorder of the run
+        self.violation_kh = 0.0
+        self.priority = 0.0                           # the last cleared priority p*
+        self.quarter_end: dict | None = None          # the last quarter's record (the aggregator's quarter_end)
         self._entities = []
 
     # ------------------------------------------------------------------ bus

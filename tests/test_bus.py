@@ -153,7 +153,8 @@ def test_agent_process_imports_stay_light():
     full = {line.rsplit("|", 1)[-1].strip() for line in p.stderr.splitlines() if "|" in line}
     project = {m if m.startswith("dhn.bus.") else ".".join(m.split(".")[:2]) for m in full if m.startswith("dhn.")}
     assert project <= {"dhn.agents", "dhn.bus", "dhn.bus.keys", "dhn.bus.messages", "dhn.bus.session",
-                       "dhn.bus.security", "dhn.bus.readings", "dhn.physics", "dhn.substation"}, project
+                       "dhn.bus.node_cli", "dhn.bus.security", "dhn.bus.readings", "dhn.physics",
+                       "dhn.substation"}, project
 
 
 # ---------------------------------------------------------------------------------------------- live bus

@@ -1,0 +1,72 @@
+"""The command line the swarm's plant and aggregator nodes share: run options, logging, the run's inputs.
+
+Both nodes take the same run options (`add_run_args`; defaults from DHN_* environment variables, as
+docker-compose sets them) so that they load the same data and scenario as `dhn simulate` would
+(`load_run`), and log in one format to stderr (`setup_logging`). Nothing here imports a node or the
+launcher; the data layer (dhn.plant_sim.catalog) is imported only when a run is loaded.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import logging
+import sys
+from pathlib import Path
+
+from dhn.bus.keys import DEFAULT_PREFIX
+from dhn.bus.messages import CONTROLLERS
+from dhn.bus.session import DEFAULT_ENDPOINT, env_default
+
+LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
+
+
+def parse_date(s: str) -> dt.date:
+    """A YYYY-MM-DD option value."""
+    return dt.date.fromisoformat(s)
+
+
+def add_run_args(ap: argparse.ArgumentParser) -> None:
+    """Run options shared by the plant and aggregator nodes (defaults from DHN_* environment variables)."""
+    ap.add_argument("--connect", default=env_default("ROUTER", DEFAULT_ENDPOINT), help="zenoh router endpoint")
+    ap.add_argument("--prefix", default=env_default("PREFIX", DEFAULT_PREFIX))
+    ap.add_argument("--controller", choices=CONTROLLERS, default=env_default("CONTROLLER", "default"))
+    ap.add_argument("--objective", choices=("arbitrage", "peak"), default=env_default("OBJECTIVE", "arbitrage"))
+    ap.add_argument("--days", type=int, default=env_default("DAYS", 1, int))
+    ap.add_argument("--start", type=parse_date, default=env_default("START", dt.date(2014, 1, 1), parse_date))
+    ap.add_argument("--buildings", type=int, default=env_default("BUILDINGS", None, int))
+    ap.add_argument("--seed", type=int, default=env_default("SEED", 0, int))
+    ap.add_argument("--data", type=Path, default=env_default("DATA", None, Path))
+    ap.add_argument("--scenario", type=Path, default=env_default("SCENARIO", None, Path))
+    ap.add_argument("--plant-dt", type=float, default=env_default("PLANT_DT", 60.0, float))
+    ap.add_argument("--dispatch-dt", type=float, default=env_default("DISPATCH_DT", 60.0, float))
+    ap.add_argument("--result", type=Path, default=env_default("RESULT", None, Path),
+                    help="write this node's records here at the end of the run")
+    ap.add_argument("--run-id", default="", help="tag of the swarm run that started this process")
+    ap.add_argument("-v", "--verbose", action="store_true")
+
+
+def setup_logging(verbose: bool, level: int = logging.INFO) -> None:
+    """A node process's logging on stderr: `level` (DEBUG with -v/--verbose)."""
+    logging.basicConfig(level=logging.DEBUG if verbose else level, format=LOG_FORMAT, stream=sys.stderr)
+
+
+def load_run(a):
+    """(inputs, scenario, start_row) of the run options `a`, as dhn simulate loads them (the launcher validated
+    them; ValueError if the data holds fewer than --days days from --start)."""
+    from dhn.plant_sim.catalog import load_data_and_scenario
+    inputs, scenario = load_data_and_scenario(a.data, a.scenario, a.buildings)
+    start_row = inputs.row_of(a.start)
+    if inputs.days_available(a.start) < a.days:
+        raise ValueError(f"--days: the data holds only {inputs.days_available(a.start)} days from {a.start}")
+    return inputs, scenario, start_row
+
+
+def setup_node(a, who: str):
+    """A node process's logging (-v: debug), then its run's inputs: ((inputs, scenario, start_row), 0), or
+    (None, 2) after a one-line error naming `who`."""
+    setup_logging(a.verbose)
+    try:
+        return load_run(a), 0
+    except Exception as e:
+        print(f"{who}: error: {e}", file=sys.stderr)
+        return None, 2
