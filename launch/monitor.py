@@ -30,6 +30,7 @@ class MonitorState:
         self.updated = threading.Event()
         self.malformed = Malformed("monitor")
         self.n_readings = 0
+        self.listeners: list = []      # f(kind, message) after each decoded message (the --web dashboard)
 
     def on(self, kind: str):
         def cb(sample):
@@ -39,6 +40,8 @@ class MonitorState:
                 setattr(self, kind, m)
                 if kind == "readings":
                     self.n_readings += 1
+            for f in self.listeners:
+                f(kind, m)
             self.updated.set()
         return safe_callback(cb, self.malformed, kind)
 
@@ -53,10 +56,13 @@ class MonitorState:
                   and rest[1]):
             raise BusError(f"liveliness: not a token of the protocol: {key[:80]!r}")
         with self.lock:
-            if is_put(sample):
+            put = is_put(sample)
+            if put:
                 self.alive.add(key)
             else:
                 self.alive.discard(key)
+        for f in self.listeners:
+            f("alive", (key, put))
         self.updated.set()
 
     def snapshot(self) -> dict:
@@ -135,7 +141,21 @@ def refresh_alive(session, keys, state, timeout_s: float = 2.0) -> None:
         log.debug("liveliness query failed: %s", e)
 
 
+def once_json(snap: dict) -> dict:
+    """The object of `--once --json` (and of the dashboard's GET /api/snapshot): the contract's keys first."""
+    core = ("sim_time", "agents_alive", "chp_kw", "setpoint_kw", "mean_air_c", "priority")
+    out = {k: snap[k] for k in core}
+    out.update({k: v for k, v in snap.items() if k not in core})
+    return out
+
+
 def cmd_monitor(a) -> int:
+    if getattr(a, "web", None) is not None or getattr(a, "run", None) is not None:
+        from dhn.launch.web.server import cmd_web     # the dashboard (--web, --run): launch/web/
+        return cmd_web(a)
+    if a.connect is None:
+        print("dhn: error: --connect: required (or --web PORT --run RUN_DIR to replay a run folder)", file=sys.stderr)
+        return 2
     keys = Keys(a.prefix)
     try:
         session = open_session(a.connect, timeout_s=a.timeout)
@@ -164,10 +184,7 @@ def cmd_monitor(a) -> int:
                 print(f"dhn: error: no readings from a swarm at {a.connect} within {a.timeout:.0f} s", file=sys.stderr)
                 return 1
             if a.json:
-                core = ("sim_time", "agents_alive", "chp_kw", "setpoint_kw", "mean_air_c", "priority")
-                out = {k: snap[k] for k in core}
-                out.update({k: v for k, v in snap.items() if k not in core})
-                print(json.dumps(out))
+                print(json.dumps(once_json(snap)))
             else:
                 print(render(snap))
             return 0
