@@ -72,13 +72,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="with --router: zenoh config (credentials, TLS) of every process, or of ROLE (plant, "
                          "aggregator, agents; '{j}' in an agents FILE: the process index); repeatable (docs/SECURITY.md)")
     mo = sub.add_parser("monitor", help="attach to a running swarm")
-    mo.add_argument("--connect", required=True)
+    mo.add_argument("--connect", default=None, help="the swarm's router (required unless --run)")
     mo.add_argument("--once", action="store_true")
     mo.add_argument("--json", action="store_true")
     mo.add_argument("--prefix", default="dhn")
     mo.add_argument("--timeout", type=float, default=10.0)
     mo.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                     help="zenoh config with the monitor's credentials (default $DHN_ZENOH_CONFIG; docs/SECURITY.md)")
+    from dhn.launch.web.cli import add_web_arguments
+    add_web_arguments(mo)      # --web [HOST:]PORT, --run RUN_DIR, ... (launch/web/cli.py)
     rp = sub.add_parser("report", help="render PNG figures of a run folder")
     rp.add_argument("run_dir", type=Path)
     po = sub.add_parser("policy", help="fitted Q-iteration policy tools")
