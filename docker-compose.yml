@@ -98,8 +98,10 @@ services:
     # subscribe-only credentials; the dashboard's port is bound to 127.0.0.1 on the host
     image: dhn-tcl-control:full
     profiles: ["monitor"]
+    # the web dashboard (launch/web): 0.0.0.0 inside the container only, so the host's port mapping reaches it;
+    # read-only (GET routes, a subscribe-only session); the objective is not on the bus, so it is passed on
     command: ["dhn", "monitor", "--connect", "tcp/router:7447", "--zenoh-config", "/deploy/monitor.json5",
-              "--web", "0.0.0.0:8050"]
+              "--web", "0.0.0.0:8050", "--objective", "${DHN_OBJECTIVE:-arbitrage}"]
     env_file: ./deploy/compose.env
     ports:
       - "127.0.0.1:8050:8050"
