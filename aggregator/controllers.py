@@ -58,6 +58,19 @@ class DefaultController:
 
     name = "default"
     uses_market = False
+    HEAVY_STATE = ("model", "tuples")
+    """Attributes kept out of `to_state` (the journal keeps the transitions and the policy in tables of their own)."""
+
+    def to_state(self) -> dict:
+        """The controller's attributes as plain values (dhn.records; its random generator as its state dict),
+        without the heavy ones; `load_state` puts them back into a controller built with the same arguments."""
+        return {k: v for k, v in vars(self).items() if k not in self.HEAVY_STATE}
+
+    def load_state(self, state: dict) -> None:
+        for k, v in state.items():
+            if k in self.HEAVY_STATE:
+                raise ValueError(f"controller state: {k!r} is not part of the light state")
+            setattr(self, k, v)
 
     def begin_day(self, ctx: DayContext, x_day: np.ndarray) -> None: ...
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float | None:

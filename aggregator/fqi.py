@@ -668,3 +668,183 @@ class FittedQIteration(BaseEstimator):
         r = rng.random(q.shape[0]) * cdf[:, -1]
         idx = np.minimum((cdf <= r[:, None]).sum(axis=1), q.shape[1] - 1)
         return self.actions_[idx]
+
+
+# ---------------------------------------------------------------------- records (no pickle)
+POLICY_SCHEMA = 1
+"""Version of the policy state below (`policy_state`); docs/PROTOCOL.md, "Records"."""
+POLICY_KIND = "fqi-policy"
+_FITTED = ("actions_", "n_features_in_", "n_samples_", "n_iterations_", "q_spread_", "fit_time_s_", "targets_",
+           "cost_rate_")
+
+
+class ArrayForest:
+    """A fitted regression-tree ensemble held as plain arrays, predicting bitwise as :func:`_mean_of_trees`.
+
+    The trees' nodes are concatenated, tree ``t`` owning nodes ``offsets[t]:offsets[t+1]``; per node
+    (indices local to its tree, ``-1`` for none): ``left``, ``right`` (children), ``feature``,
+    ``threshold`` (go left when ``float32(x[feature]) <= threshold``, NaN goes left when
+    ``missing_left``), ``value`` (the leaf's prediction).  A tree predicts the value of the leaf a row
+    reaches; the ensemble sums the trees in their order and divides by their number, in float64, as
+    sklearn's trees do on float32 inputs.
+    """
+
+    def __init__(self, n_features: int, offsets, left, right, feature, threshold, value, missing_left):
+        self.n_features = int(n_features)
+        self.offsets = np.asarray(offsets, dtype=np.int64)
+        left = np.asarray(left, dtype=np.int64)
+        right = np.asarray(right, dtype=np.int64)
+        self.feature = np.asarray(feature, dtype=np.int64)
+        self.threshold = np.asarray(threshold, dtype=np.float64)
+        self.value = np.asarray(value, dtype=np.float64)
+        self.missing_left = np.asarray(missing_left, dtype=bool)
+        n = left.shape[0]
+        o = self.offsets
+        if (o.ndim != 1 or o.size < 2 or o[0] != 0 or o[-1] != n or np.any(np.diff(o) < 1)
+                or any(a.shape != (n,) for a in (right, self.feature, self.threshold, self.value, self.missing_left))):
+            raise ValueError("forest arrays: inconsistent lengths or tree offsets")
+        tree = np.repeat(np.arange(o.size - 1), np.diff(o))
+        local = np.arange(n) - o[tree]
+        size = np.diff(o)[tree]
+        inner = left >= 0
+        # children come after their parent inside the same tree (so every descent ends at a leaf)
+        if (np.any((left < 0) != (right < 0)) or np.any(left[inner] <= local[inner])
+                or np.any(right[inner] <= local[inner]) or np.any(left[inner] >= size[inner])
+                or np.any(right[inner] >= size[inner]) or np.any(self.feature[inner] < 0)
+                or np.any(self.feature[inner] >= self.n_features)):
+            raise ValueError("forest arrays: a node points outside its tree or to a missing feature")
+        self.left_local, self.right_local = left, right
+        self._left = np.where(inner, left + o[tree], -1)
+        self._right = np.where(inner, right + o[tree], -1)
+        self._feature = np.where(inner, self.feature, 0)
+
+    @property
+    def n_trees(self) -> int:
+        return self.offsets.size - 1
+
+    @classmethod
+    def from_trees(cls, trees, n_features: int) -> "ArrayForest":
+        """The arrays of sklearn decision trees (``estimators_`` of an ExtraTreesRegressor), single output."""
+        parts = [t.tree_ for t in trees]
+        if any(p.n_outputs != 1 for p in parts):
+            raise ValueError("only single-output regression trees are recorded")
+        sizes = [p.node_count for p in parts]
+        cat = np.concatenate
+        return cls(n_features, np.r_[0, np.cumsum(sizes)], cat([p.children_left for p in parts]),
+                   cat([p.children_right for p in parts]), cat([p.feature for p in parts]),
+                   cat([p.threshold for p in parts]), cat([p.value[:, 0, 0] for p in parts]),
+                   cat([p.missing_go_to_left for p in parts]))
+
+    def to_state(self) -> dict:
+        return {"type": "trees", "n_features": self.n_features, "offsets": self.offsets,
+                "left": self.left_local.astype(np.int32), "right": self.right_local.astype(np.int32),
+                "feature": self.feature.astype(np.int32), "threshold": self.threshold, "value": self.value,
+                "missing_left": self.missing_left.astype(np.uint8)}
+
+    @classmethod
+    def from_state(cls, st: dict) -> "ArrayForest":
+        return cls(st["n_features"], st["offsets"], st["left"], st["right"], st["feature"], st["threshold"],
+                   st["value"], st["missing_left"])
+
+    def predict(self, Z) -> np.ndarray:
+        Z32 = np.ascontiguousarray(Z, dtype=np.float32)
+        if Z32.ndim != 2 or Z32.shape[1] != self.n_features:
+            raise ValueError(f"forest of {self.n_features} features given an array of shape {Z32.shape}")
+        m, t = Z32.shape[0], self.n_trees
+        node = np.repeat(self.offsets[:-1], m)          # tree by tree, row by row
+        row = np.tile(np.arange(m), t)
+        active = np.flatnonzero(self._left[node] >= 0)
+        while active.size:
+            nd = node[active]
+            x = Z32[row[active], self._feature[nd]]
+            go_left = x <= self.threshold[nd]            # float32 against float64, compared in float64
+            nan = np.isnan(x)
+            if nan.any():
+                go_left = np.where(nan, self.missing_left[nd], go_left)
+            nxt = np.where(go_left, self._left[nd], self._right[nd])
+            node[active] = nxt
+            active = active[self._left[nxt] >= 0]
+        leaf_values = self.value[node].reshape(t, m)
+        out = np.zeros(m)
+        for v in leaf_values:                           # summed in tree order, as _mean_of_trees
+            out += v
+        out /= t
+        return out
+
+
+def _ensemble_state(model):
+    if model is None:
+        return None
+    if isinstance(model, _Additive):
+        return {"type": "additive", "base": _ensemble_state(model.base), "residual": _ensemble_state(model.residual)}
+    if isinstance(model, ExtraTreesRegressor):
+        model = ArrayForest.from_trees(model.estimators_, model.n_features_in_)
+    if isinstance(model, ArrayForest):
+        return model.to_state()
+    raise TypeError(f"cannot record a {type(model).__name__} as a policy ensemble")
+
+
+def _ensemble_from_state(st):
+    if st is None:
+        return None
+    kind = st.get("type") if isinstance(st, dict) else None
+    if kind == "additive":
+        return _Additive(_ensemble_from_state(st["base"]), _ensemble_from_state(st["residual"]))
+    if kind == "trees":
+        return ArrayForest.from_state(st)
+    raise ValueError(f"unknown ensemble type {kind!r}")
+
+
+def policy_state(model: "FittedQIteration") -> dict:
+    """A fitted FittedQIteration as plain values and arrays (its parameters, fitted attributes and ensembles)."""
+    check_is_fitted(model, "estimator_")
+    params = model.get_params(deep=False)
+    if not (params["random_state"] is None or isinstance(params["random_state"], numbers.Integral)):
+        params["random_state"] = None                  # a RandomState object: used up by the fit anyway
+    fitted = {k: getattr(model, k) for k in _FITTED if hasattr(model, k)}
+    return {"policy_schema": POLICY_SCHEMA, "params": params, "fitted": fitted,
+            "estimator": _ensemble_state(model.estimator_),
+            "measure_estimator": _ensemble_state(getattr(model, "measure_estimator_", None))}
+
+
+def policy_from_state(st: dict) -> "FittedQIteration":
+    """The FittedQIteration of `policy_state` (its ensembles as ArrayForest; ValueError if malformed)."""
+    try:
+        if st.get("policy_schema") != POLICY_SCHEMA:
+            raise ValueError(f"policy schema {st.get('policy_schema')!r}, this version reads {POLICY_SCHEMA}")
+        params = dict(st["params"])
+        known = FittedQIteration._get_param_names()
+        unknown = sorted(set(params) - set(known))
+        if unknown:
+            raise ValueError(f"unknown policy parameters {unknown}")
+        model = FittedQIteration(**params)
+        for k, v in st["fitted"].items():
+            if k not in _FITTED:
+                raise ValueError(f"unknown fitted attribute {k!r}")
+            setattr(model, k, v)
+        for k in ("actions_", "n_features_in_"):
+            if k not in st["fitted"]:
+                raise ValueError(f"fitted attribute {k!r} missing")
+        model.estimator_ = _ensemble_from_state(st["estimator"])
+        model.measure_estimator_ = _ensemble_from_state(st["measure_estimator"])
+        if model.estimator_ is None:
+            raise ValueError("no Q ensemble")
+    except (KeyError, TypeError, AttributeError) as e:
+        raise ValueError(f"malformed policy ({type(e).__name__}: {e})") from None
+    return model
+
+
+def save_policy(path, model: "FittedQIteration") -> None:
+    """Write a fitted policy as a record file (dhn.records: JSON document + the trees' arrays in npz)."""
+    from dhn.records import write_record
+    write_record(path, policy_state(model), POLICY_KIND)
+
+
+def load_policy(path) -> "FittedQIteration":
+    """The policy of `save_policy`; dhn.records.RecordError naming the file if it is damaged or not a policy."""
+    from dhn.records import RecordError, read_record
+    st = read_record(path, POLICY_KIND)
+    try:
+        return policy_from_state(st)
+    except ValueError as e:
+        raise RecordError(f"{path}: {e}") from None

@@ -36,6 +36,29 @@ class AggregatorLogic:
         self.day_states: list[np.ndarray] = []
         self.history = History(features=getattr(controller, "features", ARBITRAGE_FEATURES))
 
+    def to_state(self) -> dict:
+        """The light state as plain values (dhn.records): everything but the inputs, the prices and the
+        controller's heavy parts (transitions, policy), which the journal keeps or the run reloads."""
+        disp = dict(vars(self.dispatcher))
+        disp["pi"] = dict(vars(disp["pi"]))
+        return {"start_row": self.start_row, "day": self.day, "setpoint_kw": self.setpoint_kw, "x": self._x,
+                "day_states": list(self.day_states), "history": dict(vars(self.history)), "dispatcher": disp,
+                "controller": self.controller.to_state()}
+
+    def load_state(self, state: dict) -> None:
+        """Put `to_state` output back into this logic (built for the same run: inputs, controller type)."""
+        self.start_row, self.day, self.setpoint_kw = state["start_row"], state["day"], state["setpoint_kw"]
+        self._x = state["x"]
+        self.day_states = list(state["day_states"])
+        for k, v in state["history"].items():
+            setattr(self.history, k, v)
+        disp = dict(state["dispatcher"])
+        for k, v in disp.pop("pi").items():
+            setattr(self.dispatcher.pi, k, v)
+        for k, v in disp.items():
+            setattr(self.dispatcher, k, v)
+        self.controller.load_state(state["controller"])
+
     @property
     def uses_market(self) -> bool:
         return bool(self.controller.uses_market)

@@ -1,6 +1,6 @@
 """The swarm's aggregator node: the controller (setpoint each quarter) and the market (clearing each dispatch step).
 
-    python -m dhn.aggregator.node --connect tcp/127.0.0.1:7447 [run options] --result aggregator.pkl
+    python -m dhn.aggregator.node --connect tcp/127.0.0.1:7447 [run options] --result aggregator.npz
 
 Per readings message k from the plant it makes exactly the calls launch.inprocess.run_arm makes
 into aggregator.logic.AggregatorLogic (end_quarter / end_day / begin_day / begin_quarter at the
@@ -403,9 +403,8 @@ def open_journal(a, logic):
         return journal, logic, None
     ctl = logic.controller
     names = ctl.tuples.feature_names if hasattr(ctl, "tuples") else None
-    restored = restore(ck.state, logic.inputs, logic.lam_all,
-                       journal.transitions(names, ck.step) if names is not None else None,
-                       journal.policy(ck.step))
+    restored = restore(logic, ck.state, journal.transitions(names, ck.step) if names is not None else None,
+                       journal.policy(ck.step), where=f"{a.journal}: checkpoint of step {ck.step}")
     n = len(restored.controller.tuples) if names is not None else 0
     log.warning("aggregator: resumed from %s at step %d (day %d, quarter %d): %d transitions, policy of day %s",
                 a.journal, ck.step, ck.day, ck.quarter, n,
@@ -462,7 +461,8 @@ def main(argv: list[str] | None = None) -> int:
         if result is None:
             code = 130 if node.stop.is_set() else 1
         else:
-            write_result(a.result, result)
+            from dhn.records import AGGREGATOR_RESULT
+            write_result(a.result, result, AGGREGATOR_RESULT)
     finally:
         node.close()
         if journal is not None:

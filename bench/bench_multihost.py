@@ -20,7 +20,6 @@ import argparse
 import datetime as dt
 import json
 import os
-import pickle
 import shutil
 import subprocess
 import sys
@@ -161,9 +160,9 @@ def main() -> int:
         time.sleep(1.0)
         how = ["--concentrators", str(a.hosts)] if a.valves == "award" else ["--apply", "agent"]
         plant = start("plant", ["dhn.plant_sim.node", "--connect", root_ep, *run, *how,
-                                "--start-timeout", "600", "--result", str(logs / "plant.pkl")])
+                                "--start-timeout", "600", "--result", str(logs / "plant.npz")])
         agg = start("aggregator", ["dhn.aggregator.node", "--connect", root_ep, *run, "--concentrators", str(a.hosts),
-                                   "--result", str(logs / "dhn.aggregator.pkl")])
+                                   "--result", str(logs / "aggregator.npz")])
         for h, ns in enumerate(hosts.names):
             ep = f"tcp/{hosts.ns_ip(h)}:{port}"
             ids = [i for b in per_host[h] for i in b]
@@ -188,8 +187,9 @@ def main() -> int:
             except subprocess.TimeoutExpired:
                 p.kill()
         hosts.down()
-    rec = pickle.loads((logs / "plant.pkl").read_bytes())
-    agg_rec = pickle.loads((logs / "dhn.aggregator.pkl").read_bytes())
+    from dhn.records import AGGREGATOR_RESULT, PLANT_RESULT, read_record
+    rec = read_record(logs / "plant.npz", PLANT_RESULT)
+    agg_rec = read_record(logs / "aggregator.npz", AGGREGATOR_RESULT)
     cyc = np.asarray(rec["cycle_s"]) * 1000.0
     from dhn.launch.inprocess import run_arm
     from dhn.launch.simulate import make_controller

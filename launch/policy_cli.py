@@ -2,13 +2,12 @@
 from __future__ import annotations
 
 import json
-import pickle
 from pathlib import Path
 
 import numpy as np
 
 from dhn.aggregator.controllers import ARBITRAGE_FIT_KWARGS, PEAK_FIT_KWARGS, QUARTERS_PER_DAY
-from dhn.aggregator.fqi import FittedQIteration
+from dhn.aggregator.fqi import FittedQIteration, save_policy
 from dhn.aggregator.state import PEAK_FEATURES
 from dhn.launch.simulate import InputError
 
@@ -58,8 +57,7 @@ def cmd_policy_fit(a) -> int:
     t = load_tuples(a.tuples)
     model = fit_policy(t, a.strategy, a.seed)
     a.out.mkdir(parents=True, exist_ok=True)
-    with open(a.out / "policy.pkl", "wb") as f:
-        pickle.dump(model, f)
+    save_policy(a.out / "policy.npz", model)    # the trees' arrays (aggregator.fqi.load_policy reads it back)
     meta = {"fit_s": float(model.fit_time_s_), "iterations": int(model.n_iterations_), "n": int(model.n_samples_)}
     (a.out / "policy.json").write_text(json.dumps({**meta, "actions_kw": model.actions_.tolist(),
                                                    "feature_names": [str(s) for s in t["feature_names"]],

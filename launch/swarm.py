@@ -15,7 +15,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-import pickle
 import shutil
 import signal
 import socket
@@ -305,13 +304,13 @@ def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = Fal
         v = ["-v"] if opt.verbose else []
         ps.spawn("plant", [py, "-m", "dhn.plant_sim.node", *common, "--realtime", repr(float(opt.realtime)),
                            "--apply", opt.apply, "--agent-timeout", repr(opt.agent_timeout_s),
-                           "--start-timeout", repr(opt.start_timeout_s), "--result", str(workdir / "plant.pkl"),
+                           "--start-timeout", repr(opt.start_timeout_s), "--result", str(workdir / "plant.npz"),
                            "--aggregator-grace", repr(float(opt.aggregator_grace_s)),
                            "--checkpoint", str(plant_checkpoint_path(cfg.out))] + (["--resume"] if resume else [])
                  + (["--concentrators", str(opt.concentrators)] if opt.concentrators and opt.apply == "award" else [])
                  + (["--progress"] if cfg.progress else []) + v, env=zc.env("plant"))
         agg_argv = [py, "-m", "dhn.aggregator.node", *common, "--bid-timeout", repr(opt.bid_timeout_s),
-                    "--result", str(workdir / "dhn.aggregator.pkl"), "--journal", str(journal_path(cfg.out))] + v \
+                    "--result", str(workdir / "aggregator.npz"), "--journal", str(journal_path(cfg.out))] + v \
             + (["--concentrators", str(opt.concentrators)] if opt.concentrators else [])
         for name, ids in concentrator_groups(n_buildings, opt):
             ps.spawn(f"concentrator-{name}", [py, "-m", "dhn.aggregator.concentrator_node", "--connect", endpoint,
@@ -370,10 +369,7 @@ def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = Fal
                 raise SwarmError(f"the swarm run did not finish within {opt.timeout_s:.0f} s")
             time.sleep(0.05)
         info["run_wall_s"] = time.monotonic() - t_start
-        with open(workdir / "plant.pkl", "rb") as f:
-            plant_rec = pickle.load(f)
-        with open(workdir / "dhn.aggregator.pkl", "rb") as f:
-            agg_rec = pickle.load(f)
+        plant_rec, agg_rec = read_results(workdir)
         agent_rcs = [p.poll() for name, p, _ in ps.procs if name.startswith("agents")]
         ok = True
     finally:
@@ -397,6 +393,41 @@ def journal_path(out: Path) -> Path:
 def plant_checkpoint_path(out: Path) -> Path:
     """The plant node's quarter-end states of a run (plant_sim/checkpoint.py)."""
     return Path(out).resolve() / "plant.sqlite"
+
+
+def read_results(workdir: Path) -> tuple[dict, dict]:
+    """The plant's and the aggregator's `--result` records (dhn.records files plant.npz, aggregator.npz)."""
+    from dhn.records import AGGREGATOR_RESULT, PLANT_RESULT, RecordError, read_record
+    try:
+        return read_record(workdir / "plant.npz", PLANT_RESULT), read_record(workdir / "aggregator.npz",
+                                                                           AGGREGATOR_RESULT)
+    except RecordError as e:
+        raise SwarmError(str(e)) from None
+
+
+def check_resume_records(out: Path) -> None:
+    """InputError (one line naming the file) unless the run's newest plant checkpoint and the journal's
+    state at that step read back (run before any process is started by `--resume`)."""
+    from dhn.aggregator.journal import Journal, JournalError
+    from dhn.launch.simulate import InputError
+    from dhn.plant_sim.checkpoint import CheckpointError, PlantCheckpoints
+    step = -1
+    try:
+        if plant_checkpoint_path(out).is_file():
+            pc = PlantCheckpoints(plant_checkpoint_path(out), resume=True)
+            try:
+                latest = pc.latest()
+            finally:
+                pc.close()
+            step = -1 if latest is None else latest[0]
+        j = Journal(journal_path(out), resume=True)
+        try:
+            j.latest(step)
+            j.policy(step)
+        finally:
+            j.close()
+    except (CheckpointError, JournalError) as e:
+        raise InputError(f"--resume: {e}") from None
 
 
 def journal_summary(path: Path) -> dict:
@@ -453,6 +484,8 @@ def swarm(cfg, opt: SwarmOptions, resume: bool = False) -> dict:
                          "(choose another --out, or delete it)")
     names = arm_names(cfg)
     nq = cfg.days * QUARTERS_PER_DAY
+    if resume:
+        check_resume_records(cfg.out)
     if not resume:
         save_run(cfg, opt)
         for stale in plant_checkpoint_path(cfg.out).parent.glob("plant.sqlite*"):

@@ -1,6 +1,6 @@
 """The swarm's plant node: steps the plant on the simulated clock and publishes its sensors.
 
-    python -m dhn.plant_sim.node --connect tcp/127.0.0.1:7447 [run options] --result plant.pkl
+    python -m dhn.plant_sim.node --connect tcp/127.0.0.1:7447 [run options] --result plant.npz
 
 Lockstep (docs/PROTOCOL.md): for each dispatch step k the node publishes one readings message,
 then waits until every live participant has acted on k (the aggregator's clearing for k, or the
@@ -16,8 +16,6 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import logging
-import os
-import pickle
 import signal
 import sys
 import threading
@@ -40,14 +38,12 @@ QUARTERS_PER_DAY = 96
 # the command line both nodes share (run options, logging, the run's inputs): dhn.bus.node_cli
 
 
-def write_result(path: Path | None, result: dict) -> None:
+def write_result(path: Path | None, result: dict, kind: str = "plant-result") -> None:
+    """Write a node's records to `path` (None: nowhere) as a dhn.records file of `kind` (atomically)."""
     if path is None:
         return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        pickle.dump(result, f, protocol=pickle.HIGHEST_PROTOCOL)
-    os.replace(tmp, path)
+    from dhn.records import write_record
+    write_record(path, result, kind)
 
 
 # ---------------------------------------------------------------------------------------------- node
@@ -547,17 +543,22 @@ class PlantNode:
              "cleared_priority", "k", "cycle_s", "step_s", "wait_s", "wake_s")
 
     def _state(self, next_quarter: int, wall_s: float) -> dict:
-        from dhn.plant_sim.checkpoint import plant_state
+        """This node's state at a quarter end as plain values and arrays (plant_sim/checkpoint.py)."""
+        from dhn.plant_sim.checkpoint import object_state, plant_state
         st = {name: getattr(self, name) for name in self.STATE}
-        st.update(plant=plant_state(self.plant), next_quarter=next_quarter, wall_s=wall_s)
+        st.update(rec=self.rec.to_state(), watchdog=object_state(self.watchdog), plant=plant_state(self.plant),
+                  next_quarter=next_quarter, wall_s=wall_s)
         return st
 
     def _restore(self, st: dict) -> tuple[int, float]:
-        inputs = self.plant.inputs
+        """Put `_state` output back into this node, its recorder, watchdog and (freshly built) plant."""
+        from dhn.plant_sim.checkpoint import load_object_state, load_plant_state
         for name in self.STATE:
-            setattr(self, name, st[name])
-        self.plant = st["plant"]
-        self.plant.inputs = inputs
+            if name not in ("rec", "watchdog"):
+                setattr(self, name, st[name])
+        self.rec.load_state(st["rec"])
+        load_object_state(self.watchdog, st["watchdog"])
+        load_plant_state(self.plant, st["plant"])
         return st["next_quarter"], st["wall_s"]
 
     def close(self) -> None:
@@ -604,7 +605,7 @@ def main(argv: list[str] | None = None) -> int:
         from dhn.plant_sim.checkpoint import CheckpointError, PlantCheckpoints
         try:
             node.checkpoints = PlantCheckpoints(a.checkpoint, resume=a.resume)
-            latest = node.checkpoints.latest() if a.resume else None
+            latest = node.checkpoints.latest(plant) if a.resume else None
         except CheckpointError as e:
             print(f"plant: error: --checkpoint: {e}", file=sys.stderr)
             return 2

@@ -26,6 +26,17 @@ class QuarterRecorder:
         self.n_done = 0
         self._reset()
 
+    def to_state(self) -> dict:
+        """The records so far and the open quarter's accumulators, as plain values and arrays."""
+        return {k: (dict(v) if k == "series" else v) for k, v in vars(self).items()}
+
+    def load_state(self, state: dict) -> None:
+        """Put `to_state` output back (into a recorder made for the same days and buildings)."""
+        if set(state) != set(vars(self)):
+            raise ValueError(f"quarter recorder state: fields {sorted(set(state) ^ set(vars(self)))} differ")
+        for k, v in state.items():
+            setattr(self, k, dict(v) if k == "series" else v)
+
     def _reset(self) -> None:
         self._e_chp = 0.0
         self._e_loss = 0.0

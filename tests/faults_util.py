@@ -223,13 +223,12 @@ class Observer:
         return None if k_back is None else (k0, k_back)
 
     def dump(self, path: Path) -> None:
-        """What was recorded, as a pickle (for looking into a failed test)."""
-        import pickle
+        """What was recorded, as a dhn.records file (for looking into a failed test: dhn.records.read_record)."""
+        from dhn.records import write_record
         with self.lock:
             data = {"readings": dict(self.readings), "clearings": dict(self.clearings), "valves": dict(self.valves),
                     "alive_events": list(self.alive_events), "plant_states": list(self.plant_states)}
-        with open(path, "wb") as f:
-            pickle.dump(data, f)
+        write_record(path, data, "fault-observer")
 
     def close(self) -> None:
         from dhn.bus.session import close_all
@@ -354,13 +353,13 @@ def agent_args(endpoint: str, prefix: str, *extra: str) -> list[str]:
 
 def start_core(procs: Procs, endpoint: str, prefix: str, buildings: int, realtime: float = 0.0,
                agent_timeout_s: float = 1.0, bid_timeout_s: float = 2.0) -> tuple[subprocess.Popen, subprocess.Popen]:
-    """The plant node (records to plant.pkl) and the aggregator node (aggregator.pkl) of a one-day random run."""
+    """The plant node (records to plant.npz) and the aggregator node (aggregator.npz) of a one-day random run."""
     run = run_args(endpoint, prefix, buildings)
     plant = procs.start("plant", "dhn.plant_sim.node", *run, "--realtime", repr(float(realtime)),
                         "--agent-timeout", repr(agent_timeout_s), "--start-timeout", "120",
-                        "--result", str(procs.workdir / "plant.pkl"))
+                        "--result", str(procs.workdir / "plant.npz"))
     agg = procs.start("aggregator", "dhn.aggregator.node", *run, "--bid-timeout", repr(bid_timeout_s),
-                      "--result", str(procs.workdir / "dhn.aggregator.pkl"))
+                      "--result", str(procs.workdir / "aggregator.npz"))
     return plant, agg
 
 
@@ -376,9 +375,9 @@ def went_away(plant_log: str) -> list[tuple[float, str, int]]:
 
 
 def load(path: Path) -> dict:
-    import pickle
-    with open(path, "rb") as f:
-        return pickle.load(f)
+    """A node's `--result` record (dhn.records file)."""
+    from dhn.records import read_record
+    return read_record(path, None)
 
 
 def spans(steps: list[int]) -> list[tuple[int, int]]:

@@ -2,7 +2,6 @@
 on their curves, and the run equals the in-process (flat) run."""
 from __future__ import annotations
 
-import pickle
 import subprocess
 
 import numpy as np
@@ -11,6 +10,7 @@ import pytest
 from dhn.aggregator.concentrator_node import StepBids
 from dhn.bus.session import free_tcp_port, wait_listening
 from dhn.bus.security import parse_ids
+from dhn.records import AGGREGATOR_RESULT, PLANT_RESULT, read_record
 from tests.test_swarm import REPO, _marker, _wait_gone
 
 
@@ -56,9 +56,9 @@ def test_swarm_with_concentrators_equals_the_flat_in_process_run(tmp_path, valve
             procs.start(f"conc{j}", "dhn.aggregator.concentrator_node", "--connect", ep, "--prefix", prefix,
                         "--name", f"s{j}", "--buildings", f"{4 * j}-{4 * j + 3}", "--run-id", prefix)
         how = ["--concentrators", "3"] if valves == "award" else ["--apply", "agent"]
-        plant = procs.start("plant", "dhn.plant_sim.node", *run, *how, "--result", str(tmp_path / "plant.pkl"))
+        plant = procs.start("plant", "dhn.plant_sim.node", *run, *how, "--result", str(tmp_path / "plant.npz"))
         agg = procs.start("agg", "dhn.aggregator.node", *run, "--concentrators", "3",
-                          "--result", str(tmp_path / "agg.pkl"))
+                          "--result", str(tmp_path / "agg.npz"))
         for j in range(3):
             procs.start(f"agents{j}", "dhn.agents.node", "--connect", ep, "--prefix", prefix, "--count", "2",
                         "--processes", "2", "--want", f"{4 * j}-{4 * j + 3}", "--run-id", prefix,
@@ -67,8 +67,8 @@ def test_swarm_with_concentrators_equals_the_flat_in_process_run(tmp_path, valve
         assert agg.wait(60) == 0, procs.tail("agg")
     finally:
         procs.stop_all()
-    rec = pickle.loads((tmp_path / "plant.pkl").read_bytes())
-    agg = pickle.loads((tmp_path / "agg.pkl").read_bytes())
+    rec = read_record(tmp_path / "plant.npz", PLANT_RESULT)
+    agg = read_record(tmp_path / "agg.npz", AGGREGATOR_RESULT)
     assert agg["stats"]["clearings"] == 1440 and agg["stats"]["missed_bids"] == 0
     st = rec["stats"]
     assert st["watchdog_valves"] == 0 and st["steps_without_clearing"] == 0 and st["missing_awards"] == 0, st

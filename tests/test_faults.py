@@ -16,7 +16,7 @@ asserts on what the plant recorded (plant --result) and what the bus carried (te
   run completes. The long cut also shows what it costs the healthy nodes (see that test's docstring).
 
 On a failure, the test's tmp_path holds every node's log, the plant's and the aggregator's records and the
-observer's (observer.pkl).
+observer's (observer.npz, dhn.records.read_record reads it).
 
 The measured numbers are printed (pytest -s) for the README's fault table.
 """
@@ -113,14 +113,14 @@ def test_killed_agents_run_on_the_watchdog_and_new_agents_take_over(tmp_path):
     finally:
         if obs is not None:
             obs.close()
-            obs.dump(tmp_path / "observer.pkl")
+            obs.dump(tmp_path / "observer.npz")
         procs.stop_all()
     assert sorted(new_hosts) == sorted(one + tenth), new_hosts
     for name, p in procs.procs:
         if name.startswith("agent-new"):
             assert p.returncode == 0, f"{name} exit {p.returncode}:\n{procs.tail(name)}"
-    rec = load(tmp_path / "plant.pkl")
-    st, agg_st = rec["stats"], load(tmp_path / "dhn.aggregator.pkl")["stats"]
+    rec = load(tmp_path / "plant.npz")
+    st, agg_st = rec["stats"], load(tmp_path / "aggregator.npz")["stats"]
     assert rec["sim_steps"] == STEPS
     # no bounded wait on a live agent's command: neither on a killed one nor on a newcomer (its token can reach the
     # plant after the readings it never saw went out)
@@ -217,10 +217,10 @@ def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
             if o is not None:
                 o.close()
         if obs is not None:
-            obs.dump(tmp_path / "observer.pkl")
+            obs.dump(tmp_path / "observer.npz")
         procs.stop_all()
-    rec = load(tmp_path / "plant.pkl")
-    st, agg_st = rec["stats"], load(tmp_path / "dhn.aggregator.pkl")["stats"]
+    rec = load(tmp_path / "plant.npz")
+    st, agg_st = rec["stats"], load(tmp_path / "aggregator.npz")["stats"]
     assert rec["sim_steps"] == STEPS
     with obs.lock:
         clear_ks = sorted(obs.clearings)
@@ -319,13 +319,13 @@ def test_agents_cut_off_in_a_network_namespace_fall_back_and_reconnect(tmp_path)
         finally:
             if obs is not None:
                 obs.close()
-                obs.dump(tmp_path / "observer.pkl")
+                obs.dump(tmp_path / "observer.npz")
             procs.stop_all()
         left_in_ns = ns.pids()
     assert not NetNs.leftovers(ns), "namespace or veth left behind"
     assert not left_in_ns, left_in_ns
-    rec = load(tmp_path / "plant.pkl")
-    st, agg_st = rec["stats"], load(tmp_path / "dhn.aggregator.pkl")["stats"]
+    rec = load(tmp_path / "plant.npz")
+    st, agg_st = rec["stats"], load(tmp_path / "aggregator.npz")["stats"]
     assert rec["sim_steps"] == STEPS and ns_rc == 0, (rec["sim_steps"], ns_rc, procs.tail("agents-ns"))
     gone = went_away(procs.log("plant"))
     healthy = [b for b in range(N) if b not in cut_off]

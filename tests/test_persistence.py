@@ -31,18 +31,34 @@ def _logic(controller="fqi", days=2):
     return AggregatorLogic(ctl, inputs, inputs.row_of(dt.date(2014, 1, 1)), scenario.chp, 60.0, max_flow_kg_s=4.0)
 
 
+def _small_policy(k: int):
+    from dhn.aggregator.fqi import FittedQIteration
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(60, k))
+    u = rng.choice([0.0, 50.0, 100.0], 60)
+    return FittedQIteration(actions=np.array([0.0, 50.0, 100.0]), strategy="full", n_iterations=2, n_estimators=4,
+                            random_state=3).fit(x, u, u * 0.01 + x[:, 1], rng.normal(size=(60, k)))
+
+
 def test_snapshot_restore_round_trip_and_journal_rows(tmp_path):
-    """A step's record comes back bit-exactly; heavy parts stay out of the per-step state."""
+    """A step's record comes back bit-exactly into a fresh logic; heavy parts stay out of the per-step state."""
     logic = _logic()
     ctl = logic.controller
     k = len(ctl.tuples.feature_names)
     for i in range(3):
         ctl.tuples.add(np.arange(float(k)) + i, 100.0 * i, 0.5 * i, 90.0 * i, np.arange(float(k)) - i, 0)
-    ctl.model = {"a fitted model": list(range(1000))}
+    ctl.model = _small_policy(k)
     ctl.rng.random(5)
+    ctl.tau, ctl.day, ctl.lam = 0.25, 1, logic.lam_all[:96]
+    ctl.fit_log.append({"day": 1, "n": 3, "fit_s": 0.1, "iterations": 2})
+    logic.day_states.append(np.array([20.1, 3.5]))
+    logic.history.update(20.2, 500.0)
+    logic.dispatcher.pi.integral_kw_s = 123.456
+    logic.dispatcher._sum_kw, logic.dispatcher._i = 789.5, 3
     state = snapshot(logic)
     assert ctl.model is not None and len(ctl.tuples) == 3       # the live logic is untouched
-    assert len(state) < 20_000
+    assert len(state[0]) + len(state[1]) < 20_000
+    assert state[0].startswith('{"schema":1,"kind":"aggregator-state"') and state[1] == b""   # JSON, arrays inline
     j = Journal(tmp_path / "j.sqlite", {"run": 1})
     rows = [(ctl.tuples.x[i], ctl.tuples.u[i], ctl.tuples.c[i], ctl.tuples.power_kw[i], ctl.tuples.x_next[i], 0, i)
             for i in range(3)]
@@ -53,14 +69,23 @@ def test_snapshot_restore_round_trip_and_journal_rows(tmp_path):
     j = Journal(tmp_path / "j.sqlite", {"run": 1}, resume=True)
     ck = j.latest()
     assert ck.step == 16 and j.latest(15).step == 14        # mid-quarter checkpoints are replaced by the latest
+    assert j.latest(15).messages == [("clearing", b"x")]
     assert j.count_transitions() == 3
-    back = restore(ck.state, logic.inputs, logic.lam_all, j.transitions(ctl.tuples.feature_names), j.policy())
+    fresh = _logic()
+    back = restore(fresh, ck.state, j.transitions(ctl.tuples.feature_names), j.policy())
+    assert back is fresh
     c2 = back.controller
-    assert c2.model == ctl.model and len(c2.tuples) == 3
+    xs = np.random.default_rng(5).normal(size=(50, k))
+    assert np.array_equal(c2.model.q_values(xs), ctl.model.q_values(xs)) and len(c2.tuples) == 3
     for a, b in zip(ctl.tuples.arrays().values(), c2.tuples.arrays().values()):
         assert np.array_equal(a, b)
     assert c2.rng.random() == ctl.rng.random()              # the exploration's random stream continues
-    assert back.lam_all is logic.lam_all and back.inputs is logic.inputs
+    assert (c2.tau, c2.day, c2.fit_log, c2.features) == (ctl.tau, ctl.day, ctl.fit_log, ctl.features)
+    assert np.array_equal(c2.lam, ctl.lam) and np.array_equal(c2.actions, ctl.actions)
+    assert back.history.air_c == logic.history.air_c and back.history.chp_kw == logic.history.chp_kw
+    assert back.dispatcher.pi.integral_kw_s == 123.456 and back.dispatcher._sum_kw == 789.5
+    assert back.dispatcher._i == 3 and np.array_equal(back.day_states[0], logic.day_states[0])
+    assert back.lam_all is fresh.lam_all and back.inputs is fresh.inputs
     j.truncate_after(14)
     assert j.latest().step == 14 and j.count_transitions() == 3
     j.close()

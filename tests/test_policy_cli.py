@@ -43,7 +43,14 @@ def test_policy_fit_prints_one_json_line(tmp_path):
         meta = json.loads(lines[0])
         assert set(meta) == {"fit_s", "iterations", "n"}
         assert meta["n"] == (3 if peak else 288) and meta["fit_s"] > 0
-        assert (tmp_path / f"pol{peak}" / "policy.pkl").stat().st_size > 0
+        # the policy file is the trees' arrays (no pickle): reloaded, it predicts as the fit in this process
+        from dhn.aggregator.fqi import load_policy
+        from dhn.launch.policy_cli import fit_policy, load_tuples
+        back = load_policy(tmp_path / f"pol{peak}" / "policy.npz")
+        t = load_tuples(f)
+        here = fit_policy(t)
+        assert here.q_values(t["x"]).tobytes() == back.q_values(t["x"]).tobytes()
+        assert not (tmp_path / f"pol{peak}" / "policy.pkl").exists()
 
 
 def test_policy_fit_rejects_a_malformed_file(tmp_path):

@@ -293,8 +293,8 @@ def test_agents_fail_over_to_their_thermostats_and_back(tmp_path):
         subs = [s.declare_subscriber(keys.valves, on_valve),
                 s.declare_subscriber(keys.readings, lambda x: ks.append(decode(x.payload, "readings")["k"]))]
         plant = start("dhn.plant_sim.node", *run, "--agent-timeout", "0.3", "--realtime", "3000",
-                      "--result", str(tmp_path / "plant.pkl"))
-        agg = start("dhn.aggregator.node", *run, "--result", str(tmp_path / "agg1.pkl"))
+                      "--result", str(tmp_path / "plant.npz"))
+        agg = start("dhn.aggregator.node", *run, "--result", str(tmp_path / "agg1.npz"))
         start("dhn.agents.node", "--connect", ep, "--prefix", prefix, "--processes", "4", "--run-id", prefix)
 
         def wait_k(k, timeout=120):
@@ -316,8 +316,8 @@ def test_agents_fail_over_to_their_thermostats_and_back(tmp_path):
         s.close()
     finally:
         stop_processes(*procs)
-    import pickle
-    rec = pickle.loads((tmp_path / "plant.pkl").read_bytes())
+    from dhn.records import PLANT_RESULT, read_record
+    rec = read_record(tmp_path / "plant.npz", PLANT_RESULT)
     st = rec["stats"]
     # two intervals on the watchdog (no clearing, agents not yet in failover), at most one more at each switch
     assert 2 * 4 <= st["watchdog_valves"] <= 4 * 4, st
