@@ -4,6 +4,12 @@ Usage: python bench/bench_plant.py [--data ../shared/data/belgium-2014] [--days 
 Prints wall time, simulated days per wall second, x real time and the per-step cost; the 100-building
 figure is for the full `--days`, the larger clusters run `--big-days` days (pipes re-sized from the catalog).
 
+       python bench/bench_plant.py --data ../shared/data/belgium-2014 --before /work/base [--repeat 3]
+Before and after in one run: every size runs in its own child process, alternately with this checkout's
+plant and with the plant of the checkout at --before (an older tree: its top-level `plant_sim`, `agents`
+modules, or `dhn.*` in a newer one), `--repeat` times each; prints each run, the fastest of each code and
+after / before. On a shared machine the fastest of several alternating runs is the fair figure.
+
        python bench/bench_plant.py --generated --data ../shared/data/belgium-2014 [--gen-days 7] [--sizes 1000 10000]
 Generated radial networks (plant_sim/generator.py, as `dhn scenario` writes them): each size runs in its own
 process through the in-process runner with the default controller (the `dhn simulate --controller default`
@@ -23,6 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dhn.agents.thermostat import Hysteresis  # noqa: E402
@@ -32,7 +40,28 @@ from dhn.plant_sim.plant import Plant  # noqa: E402
 from dhn.plant_sim.scenario import build_scenario  # noqa: E402
 
 
-def run(n: int, days: int, data: Path | None, dt_s: float = 60.0) -> dict:
+def _plant_modules(code: Path | None):
+    """(Hysteresis, pipe_types_from_catalog, load_inputs, load_pipe_catalog, Plant, build_scenario) of this
+    checkout, or of the checkout at `code` (imported in a fresh child process only)."""
+    if code is None:
+        return Hysteresis, pipe_types_from_catalog, load_inputs, load_pipe_catalog, Plant, build_scenario
+    import importlib
+    for k in [m for m in sys.modules if m == "dhn" or m.startswith("dhn.")]:
+        del sys.modules[k]
+    sys.path.insert(0, str(code))
+    prefix = "dhn." if (code / "dhn" / "__init__.py").exists() and not (code / "common").is_dir() else ""
+    mod = {name: importlib.import_module(prefix + name) for name in
+           ("agents.thermostat", "plant_sim.catalog", "plant_sim.data", "plant_sim.plant", "plant_sim.scenario")}
+    if not mod["plant_sim.plant"].__file__.startswith(str(code)):
+        raise RuntimeError(f"bench_plant: imported {mod['plant_sim.plant'].__file__}, not the code at {code}")
+    return (mod["agents.thermostat"].Hysteresis, mod["plant_sim.catalog"].pipe_types_from_catalog,
+            mod["plant_sim.data"].load_inputs, mod["plant_sim.data"].load_pipe_catalog, mod["plant_sim.plant"].Plant,
+            mod["plant_sim.scenario"].build_scenario)
+
+
+def run(n: int, days: int, data: Path | None, dt_s: float = 60.0, code: Path | None = None) -> dict:
+    """The thermostats (no market) on the paper's layout with n buildings for `days` days: plant speed."""
+    Hysteresis, pipe_types_from_catalog, load_inputs, load_pipe_catalog, Plant, build_scenario = _plant_modules(code)
     inputs = load_inputs(data)
     cat = None
     if data is not None:
@@ -104,6 +133,37 @@ def main_generated(a) -> None:
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
+def main_before_after(a) -> None:
+    """Each size alternately with this checkout and the one at --before, each in a fresh child process."""
+    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores)")
+    print(f"{'buildings':>9} {'days':>5} {'code':>7} {'run':>3} {'wall s':>8} {'us/step':>9} {'balance':>8}")
+    rows = []
+    for n, days in ((100, a.days), (1000, a.big_days), (10000, a.big_days)):
+        if n > 100 and a.data is None:
+            continue
+        best = {}
+        for i in range(a.repeat):
+            for code in ("after", "before"):
+                cmd = [sys.executable, __file__, "--one-plant", str(n), "--days", str(days)]
+                if a.data is not None:
+                    cmd += ["--data", str(a.data)]
+                if code == "before":
+                    cmd += ["--code", str(a.before)]
+                r = subprocess.run(cmd, capture_output=True, text=True)
+                if r.returncode != 0:
+                    sys.exit(f"bench_plant: {code} run failed: {r.stderr.strip().splitlines()[-1]}")
+                x = json.loads(r.stdout.strip().splitlines()[-1])
+                print(f"{n:>9} {days:>5} {code:>7} {i:>3} {x['wall_s']:>8.2f} {x['us_per_step']:>9.1f} "
+                      f"{x['balance']:>8.1e}", flush=True)
+                best[code] = min(best.get(code, np.inf), x["us_per_step"])
+        rows.append((n, best["before"], best["after"]))
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"{'buildings':>9} {'before us/step':>14} {'after us/step':>13} {'after/before':>12}"
+          f"   (fastest of {a.repeat})")
+    for n, b, f in rows:
+        print(f"{n:>9} {b:>14.1f} {f:>13.1f} {f / b:>12.3f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", type=Path, default=None)
@@ -112,8 +172,19 @@ def main() -> None:
     ap.add_argument("--generated", action="store_true", help="generated radial networks (plant_sim/generator.py)")
     ap.add_argument("--gen-days", type=int, default=7, help="simulated days of each generated network")
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000], help="buildings of the generated networks")
+    ap.add_argument("--before", type=Path, default=None,
+                    help="an older checkout: run it and this one alternately, each size in fresh processes")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each code per size with --before")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # child process: one generated size
+    ap.add_argument("--one-plant", type=int, default=None, help=argparse.SUPPRESS)  # child: one layout size
+    ap.add_argument("--code", type=Path, default=None, help=argparse.SUPPRESS)  # child: the checkout to import
     a = ap.parse_args()
+    if a.one_plant is not None:
+        print(json.dumps(run(a.one_plant, a.days, a.data, code=a.code)))
+        return
+    if a.before is not None:
+        main_before_after(a)
+        return
     if a.one is not None:
         print(json.dumps(run_generated(a.one, a.gen_days, a.data)))
         return

@@ -18,7 +18,6 @@ from dhn.plant_sim import kernel
 from dhn.plant_sim.buildings import BuildingArrays, infiltration_factor, internal_gains_w, sample_buildings
 from dhn.plant_sim.scenario import Scenario
 
-PARCELS_PER_PIPE = 96
 INITIAL_RETURN_C = 35.0
 ROW_S = 900.0
 EMITTER_RADIANT_FRACTION = 0.0
@@ -53,6 +52,28 @@ def topological_order(scenario: Scenario) -> list[int]:
             order.append(i)
             queue.append(scenario.pipes[i].to_node)
     return order
+
+
+def least_pipe_flow_kg_s(pipe_from: np.ndarray, pipe_to: np.ndarray, bnode: np.ndarray, n_nodes: int,
+                         least_open_kg_s: np.ndarray) -> np.ndarray:
+    """Least positive flow each pipe can carry, kg/s: the smallest open-valve flow of the substations
+    downstream of it (inf for a pipe with none). Pipes in topological order."""
+    node_min = np.full(n_nodes, np.inf)
+    np.minimum.at(node_min, bnode, least_open_kg_s)
+    least = np.full(len(pipe_from), np.inf)
+    for p in range(len(pipe_from) - 1, -1, -1):
+        least[p] = node_min[pipe_to[p]]
+        node_min[pipe_from[p]] = min(node_min[pipe_from[p]], least[p])
+    return least
+
+
+def pipe_capacity(pipe_mass_kg: np.ndarray, least_flow_kg_s: np.ndarray, dt_s: float) -> np.ndarray:
+    """Parcels each pipe's buffer holds so that no parcel is ever merged: a pipe holds water of at
+    most floor(M / (m_min dt)) + 1 steps (each step with flow moves at least m_min dt) plus its
+    initial parcel, and a supply pipe takes up to SUPPLY_PIECES parcels a step."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        steps = np.where(np.isfinite(least_flow_kg_s), np.floor(pipe_mass_kg / (least_flow_kg_s * dt_s)), 0.0)
+    return (kernel.SUPPLY_PIECES * (steps + 2) + 1).astype(np.int64)
 
 
 class Plant:
@@ -91,15 +112,44 @@ class Plant:
         self.bnode = np.array([s.node for s in sc.buildings], dtype=np.int64)
         self.measured_supply = np.array(sc.measured_supply_nodes, dtype=np.int64)
         self.measured_return = np.array(sc.measured_return_nodes, dtype=np.int64)
-        # state
-        k = PARCELS_PER_PIPE
+        # pipe state: one flat parcel array per side, pipe p's ring buffer at [pipe_offset[p], pipe_offset[p + 1])
         npipe = len(pipes)
-        self.sm = np.zeros((npipe, k)); self.st = np.zeros((npipe, k))
-        self.rm = np.zeros((npipe, k)); self.rt = np.zeros((npipe, k))
-        self.shead = np.zeros(npipe, np.int64); self.scnt = np.ones(npipe, np.int64)
-        self.rhead = np.zeros(npipe, np.int64); self.rcnt = np.ones(npipe, np.int64)
-        self.sm[:, 0] = self.pipe_mass_kg; self.st[:, 0] = sc.chp.supply_temp_c
-        self.rm[:, 0] = self.pipe_mass_kg; self.rt[:, 0] = INITIAL_RETURN_C
+        least_open_kg_s = open_flow_kg_s(1.0e6, sc.chp.supply_temp_c, self.b.design_heat_kw)  # heating curve's floor
+        self.least_flow_kg_s = least_pipe_flow_kg_s(self.pipe_from, self.pipe_to, self.bnode, self.n_nodes,
+                                                    least_open_kg_s)
+        self.pipe_capacity = pipe_capacity(self.pipe_mass_kg, self.least_flow_kg_s, self.dt_s)
+        self.pipe_offset = np.concatenate([[0], np.cumsum(self.pipe_capacity)]).astype(np.int64)
+        total = int(self.pipe_offset[-1])
+        first = self.pipe_offset[:-1]
+        # supply (s*) and return (r*) sides, plain arrays: parcel mass kg and temperature in its pipe's frame
+        # (sm, st), oldest parcel and parcel count per pipe (shead, scnt), the pipe's frame T = fa + fb * t
+        # (sfa C, sfb), its sums of m and m * t (smsum kg, sssum), pushes that found its buffer full (sover)
+        self.sm = np.zeros(total)
+        self.st = np.zeros(total)
+        self.sm[first] = self.pipe_mass_kg
+        self.st[first] = sc.chp.supply_temp_c
+        self.shead = np.zeros(npipe, np.int64)
+        self.scnt = np.ones(npipe, np.int64)
+        self.sfa = np.zeros(npipe)
+        self.sfb = np.ones(npipe)
+        self.smsum = self.pipe_mass_kg.copy()
+        self.sssum = self.pipe_mass_kg * sc.chp.supply_temp_c
+        self.sover = np.zeros(npipe, np.int64)
+        self.rm = np.zeros(total)
+        self.rt = np.zeros(total)
+        self.rm[first] = self.pipe_mass_kg
+        self.rt[first] = INITIAL_RETURN_C
+        self.rhead = np.zeros(npipe, np.int64)
+        self.rcnt = np.ones(npipe, np.int64)
+        self.rfa = np.zeros(npipe)
+        self.rfb = np.ones(npipe)
+        self.rmsum = self.pipe_mass_kg.copy()
+        self.rssum = self.pipe_mass_kg * INITIAL_RETURN_C
+        self.rover = np.zeros(npipe, np.int64)
+        # scratch of the step: each node's supply inflow as up to SUPPLY_PIECES (share of the step, temperature)
+        self._sig_n = np.ones(self.n_nodes, np.int64)
+        self._sig_f = np.zeros((self.n_nodes, kernel.SUPPLY_PIECES))
+        self._sig_t = np.zeros((self.n_nodes, kernel.SUPPLY_PIECES))
         self.node_supply_c = np.full(self.n_nodes, sc.chp.supply_temp_c)
         self.node_return_c = np.full(self.n_nodes, INITIAL_RETURN_C)
         self._node_mass = np.zeros(self.n_nodes); self._node_heat = np.zeros(self.n_nodes)
@@ -177,8 +227,10 @@ class Plant:
             self._node_load, self.pipe_flow, self._head)
         chp_w, t_sup, t_ret, loss_w = kernel.plant_step(
             dt, self.outdoor_c, self.ground_c, sc.chp.supply_temp_c, sc.chp.max_thermal_kw * 1000.0,
-            self.pipe_from, self.pipe_to, self.pipe_flow, self.decay, self.root_pipes,
-            self.sm, self.st, self.shead, self.scnt, self.rm, self.rt, self.rhead, self.rcnt,
+            self.pipe_from, self.pipe_to, self.pipe_flow, self.decay, self.root_pipes, self.pipe_offset,
+            self.sm, self.st, self.shead, self.scnt, self.sfa, self.sfb, self.smsum, self.sssum, self.sover,
+            self.rm, self.rt, self.rhead, self.rcnt, self.rfa, self.rfb, self.rmsum, self.rssum, self.rover,
+            self._sig_n, self._sig_f, self._sig_t,
             self.node_supply_c, self.node_return_c, self._node_mass, self._node_heat,
             self.bnode, self.building_flow, self.air_c, self.envelope_c, self.heating_c,
             self.b.c_air_j_k, self.b.c_envelope_j_k, self.b.c_heating_j_k, self.b.ua_air_envelope_w_k,
@@ -213,9 +265,14 @@ class Plant:
 
     def stored_heat_j(self) -> float:
         """Heat in the network water (supply and return pipes) relative to 0 C, J."""
-        k = PARCELS_PER_PIPE
-        return (kernel.stored_heat_j(self.sm, self.st, self.shead, self.scnt, k)
-                + kernel.stored_heat_j(self.rm, self.rt, self.rhead, self.rcnt, k))
+        off = self.pipe_offset
+        return (kernel.stored_heat_j(self.sm, self.st, off, self.shead, self.scnt, self.sfa, self.sfb)
+                + kernel.stored_heat_j(self.rm, self.rt, off, self.rhead, self.rcnt, self.rfa, self.rfb))
+
+    def parcel_overflows(self) -> int:
+        """Pushes, since the start, that found a pipe's parcel buffer full (merged into its newest parcel;
+        0 whenever the flows are the substations' own, see pipe_capacity)."""
+        return int(self.sover.sum() + self.rover.sum())
 
     def measured_supply_c(self) -> float:
         """Mean supply temperature at the measured supply nodes, C."""

@@ -1,5 +1,5 @@
-"""Plant physics: energy balance, the standard building's design load, pipe transport and heat loss,
-a general radial scenario, hydraulics."""
+"""Plant physics: energy balance, the standard building's design load, a general radial scenario,
+hydraulics (pipe transport and heat loss: tests/test_transport_delay.py)."""
 from __future__ import annotations
 
 import dataclasses
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dhn.agents.thermostat import Hysteresis
-from dhn.physics import WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
+from dhn.physics import WATER_DENSITY_KG_M3
 from dhn.plant_sim import kernel
 from dhn.plant_sim.buildings import STANDARD_BUILDING, design_heat_kw, sample_buildings
 from dhn.plant_sim.plant import Plant
@@ -63,51 +63,6 @@ def test_standard_building_needs_design_heat_at_minus_8():
     # heat at exactly 20 C, scaled by the temperature difference actually held
     heat_at_20_kw = np.mean(heat) / 1000.0 * 28.0 / (mean_air + 8.0)
     assert heat_at_20_kw == pytest.approx(9.8, rel=0.05)
-
-
-def _one_pipe(length_m: float, diam_m: float, rs: float, k: int = 96):
-    area = np.pi * diam_m ** 2 / 4
-    mass = WATER_DENSITY_KG_M3 * area * length_m
-    pm = np.zeros((1, k)); pt = np.zeros((1, k))
-    pm[0, 0] = mass; pt[0, 0] = 40.0
-    head = np.zeros(1, np.int64); cnt = np.ones(1, np.int64)
-    tau = WATER_DENSITY_KG_M3 * WATER_CP_J_KG_K * area * rs
-    return pm, pt, head, cnt, mass, tau
-
-
-def test_pipe_transport_delay_is_volume_over_flow():
-    dt = 60.0
-    flow = 0.5
-    pm, pt, head, cnt, mass, tau = _one_pipe(300.0, 0.0539, 1e9)  # no loss
-    expected_s = mass / flow
-    t_in = 40.0
-    arrival = None
-    for step in range(400):
-        if step == 10:
-            t_in = 70.0  # step change of the inlet temperature at t = 600 s
-        kernel._decay(pm, pt, head, cnt, 0, pm.shape[1], 1.0, 10.0)
-        kernel._push(pm, pt, head, cnt, 0, pm.shape[1], flow * dt, t_in)
-        out = kernel._pop(pm, pt, head, cnt, 0, pm.shape[1], flow * dt)
-        if arrival is None and out > 55.0:
-            arrival = (step + 1) * dt - 600.0  # end of the step in which the front's middle left
-    assert arrival is not None
-    assert abs(arrival - expected_s) <= dt
-
-
-def test_pipe_heat_loss_matches_catalog_rs():
-    """Steady flow: T_out = T_g + (T_in - T_g) exp(-L / (m c_p R_s))."""
-    dt = 60.0
-    flow, length, rs, t_g, t_in = 0.2, 400.0, 8.623, 10.0, 70.0
-    pm, pt, head, cnt, mass, tau = _one_pipe(length, 0.0539, rs)
-    f = np.exp(-dt / tau)
-    for _ in range(600):
-        kernel._decay(pm, pt, head, cnt, 0, pm.shape[1], f, t_g)
-        kernel._push(pm, pt, head, cnt, 0, pm.shape[1], flow * dt, t_in)
-        out = kernel._pop(pm, pt, head, cnt, 0, pm.shape[1], flow * dt)
-    expected = t_g + (t_in - t_g) * np.exp(-length / (flow * WATER_CP_J_KG_K * rs))
-    drop, expected_drop = t_in - out, t_in - expected
-    assert expected_drop > 1.0
-    assert drop == pytest.approx(expected_drop, rel=0.03)
 
 
 def test_default_scenario_is_the_papers():
