@@ -1,4 +1,4 @@
-"""The `dhn` command line (also `python -m launch`): simulate, swarm, monitor, report, policy fit, scenario."""
+"""The `dhn` command line (also `python -m dhn`): simulate, swarm, monitor, report, policy fit, scenario."""
 from __future__ import annotations
 
 import argparse
@@ -18,8 +18,32 @@ def _date(s: str) -> dt.date:
         raise argparse.ArgumentTypeError(f"expected YYYY-MM-DD, got {s!r}") from None
 
 
+def _band(s: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in s.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO,HI in C, got {s!r}") from None
+    if not lo < hi:
+        raise argparse.ArgumentTypeError(f"expected LO < HI, got {s!r}")
+    return lo, hi
+
+
+def _run_physics(a) -> dict:
+    """RunConfig's heating, band and bound options from the parsed command line (absent: its defaults)."""
+    out = {}
+    if getattr(a, "heating", None) is not None:
+        out["heating"] = a.heating
+    if getattr(a, "band", None) is not None:
+        out["band_c"] = a.band
+    if getattr(a, "no_bound", False):
+        out["bound"] = False
+    if getattr(a, "bound_replay", False):
+        out["bound_replay"] = True
+    return out
+
+
 def _run_options(p: argparse.ArgumentParser, out_required: bool = True) -> None:
-    p.add_argument("--controller", choices=("default", "random", "fqi"), default="default")
+    p.add_argument("--controller", choices=("default", "random", "rule", "fqi"), default="default")
     p.add_argument("--objective", choices=("arbitrage", "peak"), default="arbitrage")
     p.add_argument("--days", type=int, default=1)
     p.add_argument("--start", type=_date, default=dt.date(2014, 1, 1))
@@ -30,6 +54,16 @@ def _run_options(p: argparse.ArgumentParser, out_required: bool = True) -> None:
     p.add_argument("--plant-dt", type=float, default=60.0, help="plant step, s (<= 60)")
     p.add_argument("--dispatch-dt", type=float, default=60.0, help="dispatch interval, s (<= 60)")
     p.add_argument("--no-mpc", action="store_true", help="skip the perfect-foresight MPC yardstick")
+    p.add_argument("--heating", choices=("radiator", "floor"), default=None,
+                   help="the buildings' heating system (default: the scenario's, radiators)")
+    p.add_argument("--band", type=_band, default=None, metavar="LO,HI",
+                   help="comfort band in C of the agents, the bound and every comfort figure (default 19.5,20.5)")
+    p.add_argument("--no-bound", action="store_true", help="fqi runs: skip the per-building perfect-foresight bound")
+    p.add_argument("--bound-replay", action="store_true",
+                   help="fqi arbitrage runs: replay the bound's heat schedule on the plant (one more plant run)")
+    p.add_argument("--peak-policy", choices=("daily", "quarter"), default=None,
+                   help="peak objective: one power level per day (the paper's) or per quarter-hour "
+                        "(default: quarter, the better measured; aggregator/peak.py)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", type=Path, required=out_required)
 
@@ -90,8 +124,12 @@ def build_parser() -> argparse.ArgumentParser:
     pf.add_argument("--out", type=Path, required=True)
     pf.add_argument("--strategy", choices=("backward", "full"), default="backward")
     pf.add_argument("--seed", type=int, default=0)
+    from dhn.launch.sweep import add_sweep_parser
+    add_sweep_parser(sub)
     from dhn.launch.scenario_cli import add_scenario_parser
     add_scenario_parser(sub)
+    from dhn.launch.deploy import add_arguments as add_deploy_arguments
+    add_deploy_arguments(sub.add_parser("deploy", help="credentials and router config of a docker-compose deployment"))
     return ap
 
 
@@ -100,12 +138,23 @@ def _fail(msg: str) -> int:
     return EXIT_BAD_INPUT
 
 
+def _peak_policy(a) -> dict:
+    """RunConfig's peak_policy from --peak-policy (absent: RunConfig's default)."""
+    return {} if getattr(a, "peak_policy", None) is None else {"peak_policy": a.peak_policy}
+
+
+def run_config(a):
+    """`dhn simulate`'s RunConfig from its parsed options (`dhn sweep` builds each cell's the same way)."""
+    from dhn.launch.simulate import RunConfig
+    return RunConfig(controller=a.controller, objective=a.objective, days=a.days, start=a.start, out=a.out,
+                     buildings=a.buildings, seed=a.seed, data=a.data, scenario=a.scenario, plant_dt_s=a.plant_dt,
+                     dispatch_dt_s=a.dispatch_dt, progress=not a.quiet, mpc=not a.no_mpc, **_run_physics(a),
+                     **_peak_policy(a))
+
+
 def cmd_simulate(a) -> int:
-    from dhn.launch.simulate import RunConfig, simulate
-    cfg = RunConfig(controller=a.controller, objective=a.objective, days=a.days, start=a.start, out=a.out,
-                    buildings=a.buildings, seed=a.seed, data=a.data, scenario=a.scenario, plant_dt_s=a.plant_dt,
-                    dispatch_dt_s=a.dispatch_dt, progress=not a.quiet, mpc=not a.no_mpc)
-    s = simulate(cfg)
+    from dhn.launch.simulate import simulate
+    s = simulate(run_config(a))
     print(json.dumps({"out": str(a.out), "days": s["days"], "wall_time_s": round(s["wall_time_s"], 2),
                       "energy_balance_rel_error": s["energy_balance_rel_error"]}))
     return 0
@@ -121,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if a.cmd == "simulate":
             return cmd_simulate(a)
+        if a.cmd == "sweep":
+            from dhn.launch.sweep import cmd_sweep
+            return cmd_sweep(a)
         if a.cmd == "policy":
             from dhn.launch.policy_cli import cmd_policy_fit
             return cmd_policy_fit(a)
@@ -145,6 +197,9 @@ def main(argv: list[str] | None = None) -> int:
         if a.cmd == "scenario":
             from dhn.launch.scenario_cli import cmd_scenario
             return cmd_scenario(a)
+        if a.cmd == "deploy":
+            from dhn.launch.deploy import run as cmd_deploy
+            return cmd_deploy(a)
     except (DataError, ScenarioError, InputError) as e:
         return _fail(str(e))
     except KeyboardInterrupt:

@@ -9,15 +9,19 @@ from pathlib import Path
 import numpy as np
 
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage, FqiPeak, RandomController
+from dhn.aggregator.controllers import CONTROLLER_NAMES
 from dhn.aggregator.costs import thermal_price_eur_mwh
+from dhn.aggregator.peak import DEFAULT_PEAK_POLICY, PEAK_POLICIES, FqiPeakQuarter
 from dhn.progress import Progress
 from dhn.launch.inprocess import ArmResult, run_arm
 from dhn.launch.summary import daily_rows, write_run
 from dhn.plant_sim.catalog import load_data_and_scenario
 from dhn.plant_sim.plant import Plant
-from dhn.plant_sim.scenario import Scenario
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
+from dhn.plant_sim.scenario import Scenario, ScenarioError, with_heating_system
+from dhn.clock import QUARTER_S
 
-CONTROL_DT_S = 900
+CONTROL_DT_S = int(QUARTER_S)
 
 
 class InputError(ValueError):
@@ -39,21 +43,62 @@ class RunConfig:
     dispatch_dt_s: float = 60.0
     progress: bool = True
     mpc: bool = True
+    band_c: tuple[float, float] = (COMFORT_MIN_C, COMFORT_MAX_C)
+    """The comfort band (lo, hi) C of the agents, the MPC, the bound and every comfort figure (`--band`)."""
+    heating: str | None = None
+    """The buildings' heating system, "radiator" or "floor" (`--heating`); None: the scenario's."""
+    rule: bool = True
+    """fqi runs: also simulate the rule-based baseline (aggregator.rule)."""
+    bound: bool = True
+    """fqi runs: also solve the per-building perfect-foresight bound (aggregator.bound, launch.yardsticks)."""
+    bound_matched: bool = True
+    """... and its comfort-matched variants (the frontier, each arm's bound_share at its own comfort)."""
+    bound_replay: bool = False
+    """... and replay the bound's heat schedule on the real plant (one more plant run)."""
+    band_c: tuple[float, float] = (COMFORT_MIN_C, COMFORT_MAX_C)
+    """The comfort band (lo, hi) C of the agents, the MPC, the bound and every comfort figure (`--band`)."""
+    heating: str | None = None
+    """The buildings' heating system, "radiator" or "floor" (`--heating`); None: the scenario's."""
+    rule: bool = True
+    """fqi runs: also simulate the rule-based baseline (aggregator.rule)."""
+    bound: bool = True
+    """fqi runs: also solve the per-building perfect-foresight bound (aggregator.bound, launch.yardsticks)."""
+    bound_matched: bool = True
+    """... and its comfort-matched variants (the frontier, each arm's bound_share at its own comfort)."""
+    bound_replay: bool = False
+    """... and replay the bound's heat schedule on the real plant (one more plant run)."""
+    peak_policy: str = DEFAULT_PEAK_POLICY   # peak objective: "daily" (the paper's) or "quarter" (aggregator.peak)
 
 
 def prepare(cfg: RunConfig):
     """Load data and scenario and check the run fits the data. Raises DataError/ScenarioError/InputError."""
     if cfg.days < 1:
         raise InputError("--days: must be >= 1")
-    if cfg.controller not in ("default", "random", "fqi"):
+    if cfg.controller not in CONTROLLER_NAMES:
         raise InputError(f"--controller: unknown controller {cfg.controller!r}")
     if cfg.objective not in ("arbitrage", "peak"):
         raise InputError(f"--objective: unknown objective {cfg.objective!r}")
+    if cfg.peak_policy not in PEAK_POLICIES:
+        raise InputError(f"--peak-policy: unknown policy form {cfg.peak_policy!r} (one of {', '.join(PEAK_POLICIES)})")
     if cfg.plant_dt_s > 60 or 900 % cfg.plant_dt_s:
         raise InputError("--plant-dt: must divide 900 s and be at most 60 s")
     if cfg.dispatch_dt_s > 60 or cfg.dispatch_dt_s % cfg.plant_dt_s or 900 % cfg.dispatch_dt_s:
         raise InputError("--dispatch-dt: must be a multiple of the plant step, divide 900 s and be at most 60 s")
+    lo, hi = cfg.band_c
+    if not (0.0 < lo < hi < 40.0):
+        raise InputError(f"--band: expected LO,HI in C with 0 < LO < HI < 40, got {lo},{hi}")
+    lo, hi = cfg.band_c
+    if not (0.0 < lo < hi < 40.0):
+        raise InputError(f"--band: expected LO,HI in C with 0 < LO < HI < 40, got {lo},{hi}")
     inputs, scenario = load_data_and_scenario(cfg.data, cfg.scenario, cfg.buildings)
+    try:
+        scenario = with_heating_system(scenario, cfg.heating)
+    except ScenarioError as e:
+        raise InputError(str(e)) from None
+    try:
+        scenario = with_heating_system(scenario, cfg.heating)
+    except ScenarioError as e:
+        raise InputError(str(e)) from None
     start_row = inputs.row_of(cfg.start)
     if inputs.days_available(cfg.start) < cfg.days:
         raise InputError(f"--days: the data ({inputs.source}) holds only {inputs.days_available(cfg.start)} days "
@@ -61,33 +106,59 @@ def prepare(cfg: RunConfig):
     return inputs, scenario, start_row
 
 
-def make_controller(name: str, objective: str, scenario: Scenario, seed: int):
+def make_controller(name: str, objective: str, scenario: Scenario, seed: int,
+                    peak_policy: str = DEFAULT_PEAK_POLICY):
     p_max = scenario.chp.max_thermal_kw
     if name == "default":
         return DefaultController()
     if name == "random":
         return RandomController(seed)
+    if name == "rule":
+        from dhn.aggregator.rule import RuleController
+        return RuleController(p_max, objective)
+    if name == "rule":
+        from dhn.aggregator.rule import RuleController
+        return RuleController(p_max, objective)
     if objective == "peak":
-        return FqiPeak(p_max, seed)
+        return FqiPeakQuarter(p_max, seed) if peak_policy == "quarter" else FqiPeak(p_max, seed)
     return FqiArbitrage(p_max, seed)
 
 
 def simulate_arm(name: str, cfg: RunConfig, scenario: Scenario, inputs, start_row: int,
                  bar: Progress | None = None, offset: int = 0) -> tuple[ArmResult, object]:
     """One arm in-process on a fresh plant: (its results, its controller); "mpc" is the perfect-foresight MPC."""
-    plant = Plant(scenario, inputs, start_row, seed=cfg.seed, dt_s=cfg.plant_dt_s)
+    plant = make_plant(cfg, scenario, inputs, start_row)
     if name == "mpc":
         from dhn.aggregator.mpc import MpcController
-        ctl = MpcController.for_plant(plant, inputs)
+        ctl = MpcController.for_plant(plant, inputs, band_c=cfg.band_c)
+    elif name == "default" and cfg.controller == "fqi" and cfg.bound:
+        from dhn.launch.yardsticks import MidnightStates
+        ctl = MidnightStates(plant)   # the default, recording the midnight states the bound starts from
     else:
-        ctl = make_controller(name, cfg.objective, scenario, cfg.seed)
+        ctl = make_controller(name, cfg.objective, scenario, cfg.seed, cfg.peak_policy)
     return run_arm(plant, ctl, cfg.days, cfg.dispatch_dt_s, bar, offset), ctl
+
+
+def make_plant(cfg: RunConfig, scenario: Scenario, inputs, start_row: int) -> Plant:
+    """A fresh plant of this run, carrying the run's comfort band (read by the agents and the recorder)."""
+    plant = Plant(scenario, inputs, start_row, seed=cfg.seed, dt_s=cfg.plant_dt_s)
+    plant.band_c = (float(cfg.band_c[0]), float(cfg.band_c[1]))
+    return plant
+
+
+def make_plant(cfg: RunConfig, scenario: Scenario, inputs, start_row: int) -> Plant:
+    """A fresh plant of this run, carrying the run's comfort band (read by the agents and the recorder)."""
+    plant = Plant(scenario, inputs, start_row, seed=cfg.seed, dt_s=cfg.plant_dt_s)
+    plant.band_c = (float(cfg.band_c[0]), float(cfg.band_c[1]))
+    return plant
 
 
 def arm_names(cfg: RunConfig) -> list[str]:
     if cfg.controller != "fqi":
         return [cfg.controller]
     arms = ["default"]
+    if cfg.rule:
+        arms.append("rule")
     if cfg.objective == "arbitrage" and cfg.mpc:
         arms.append("mpc")
     return arms + ["fqi"]
@@ -110,9 +181,11 @@ def simulate(cfg: RunConfig) -> dict:
     main = arms[names[-1]]
     daily = daily_rows(main, cfg.start, cfg.days, lam, np.asarray(inputs.outdoor_c[sl]),
                        baseline=arms["default"] if cfg.controller == "fqi" else None,
-                       mpc=arms.get("mpc"), p_max_kw=scenario.chp.max_thermal_kw)
+                       mpc=arms.get("mpc"), p_max_kw=scenario.chp.max_thermal_kw, band_c=cfg.band_c)
+    from dhn.launch.yardsticks import run_yardsticks
+    more = run_yardsticks(cfg, scenario, inputs, start_row, arms, controllers, daily, lam, make_plant)
     summary = run_summary(cfg, "inprocess", scenario, inputs, names, arms, daily, time.monotonic() - t0,
-                          agent_processes=0)
+                          agent_processes=0, **more)
     extra = {"price_eur_mwh": np.asarray(inputs.price_eur_mwh[sl]), "lambda_eur_mwh": lam,
              "outdoor_c": np.asarray(inputs.outdoor_c[sl])}
     write_run(cfg.out, summary, arms, main.tuples if cfg.controller == "fqi" else None, extra)
@@ -121,7 +194,7 @@ def simulate(cfg: RunConfig) -> dict:
 
 def run_summary(cfg: RunConfig, mode: str, scenario: Scenario, inputs, names: list[str], arms: dict,
                 daily: list[dict], wall_time_s: float, agent_processes: int, **more) -> dict:
-    """summary.json of a run (CONTRACTS.md keys first, then the extras), for `simulate` and `swarm`."""
+    """summary.json of a run (docs/INTERFACES.md keys first, then the extras), for `simulate` and `swarm`."""
     main = arms[names[-1]]
     return {
         "schema": 1, "mode": mode, "controller": cfg.controller, "objective": cfg.objective,
@@ -138,6 +211,7 @@ def run_summary(cfg: RunConfig, mode: str, scenario: Scenario, inputs, names: li
                                                           "steps_chp_saturated", "max_velocity_ratio",
                                                           "max_pump_head_kpa")} for name, a in arms.items()},
         "arms": names,
+        "peak_policy": getattr(cfg, "peak_policy", None) if cfg.objective == "peak" else None,
         "fit_log": main.fit_log,
         **more,
         "daily": daily,

@@ -1,0 +1,105 @@
+"""The quarter-hour peak learner (aggregator/peak.py): the running-maximum cost and a known least-peak schedule."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dhn.aggregator.controllers import DayContext
+from dhn.aggregator.peak import FqiPeakQuarter, running_max_costs
+
+
+def test_running_max_costs_sum_to_the_peak_exactly():
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        p = rng.uniform(0.0, 1100.0, 96)
+        c, m = running_max_costs(p)
+        assert c.sum() == pytest.approx(p.max(), rel=0, abs=1e-9)
+        assert np.all(c >= 0) and m[0] == 0.0
+        assert np.all(np.diff(m) >= 0)
+
+
+def test_controller_records_raises_that_add_up_to_each_days_peak():
+    """The costs the learner stores (one row per quarter) sum, day by day, to the day's largest quarter power."""
+    ctl = FqiPeakQuarter(p_max_kw=1100.0, seed=0, features=("quarter_hour", "mean_air_c"), horizon=96,
+                         fit_kwargs=dict(n_estimators=3, min_samples_leaf=5, baseline_leaf=None, n_jobs=1))
+    rng = np.random.default_rng(1)
+    peaks = []
+    for day in range(2):
+        ctl.begin_day(DayContext(day, np.zeros(96), np.zeros(96), 1100.0), np.zeros(2))
+        p = rng.uniform(100.0, 900.0, 96)
+        for q in range(96):
+            ctl.end_quarter(q, np.array([q, 20.0]), 500.0, float(p[q]), np.array([(q + 1) % 96, 20.0]))
+        peaks.append(p.max())
+    a = ctl.tuples.arrays()
+    assert a["x"].shape == (192, 3) and list(a["feature_names"])[-1] == "running_max_kw"
+    for day in range(2):
+        sel = a["day"] == day
+        assert a["c"][sel].sum() == pytest.approx(peaks[day], rel=0, abs=1e-9)
+        assert a["x"][sel][0, -1] == 0.0                      # the running maximum restarts at midnight
+        assert a["x_next"][sel][-1, -1] == pytest.approx(peaks[day], abs=1e-12)
+
+
+class StoragePlant:
+    """A tiny deterministic plant: one store of heat (0..capacity kWh-quarters) and a known demand per
+    quarter.  The delivered power is the request, clipped so that the store neither runs dry (the demand is
+    then served anyway, a must-run) nor overflows."""
+
+    def __init__(self, demand: np.ndarray, capacity: float):
+        self.demand = np.asarray(demand, float)
+        self.capacity = capacity
+
+    def step(self, store: float, q: int, u: float) -> tuple[float, float]:
+        d = self.demand[q]
+        p = float(np.clip(u, max(0.0, d - store), self.capacity - store + d))
+        return p, store + p - d
+
+
+def least_peak(plant: StoragePlant, actions: np.ndarray) -> float:
+    """Brute force over every schedule of `actions` (the known least-peak schedule's peak)."""
+    best = np.inf
+    h = len(plant.demand)
+    for idx in np.ndindex(*(len(actions),) * h):
+        s, peak = 0.0, 0.0
+        for q, i in enumerate(idx):
+            p, s = plant.step(s, q, actions[i])
+            peak = max(peak, p)
+        best = min(best, peak)
+    return best
+
+
+def run_day(ctl: FqiPeakQuarter, plant: StoragePlant, day: int) -> float:
+    h = len(plant.demand)
+    ctl.begin_day(DayContext(day, np.zeros(h), np.zeros(h), float(ctl.actions[-1])), np.zeros(2))
+    s, peak = 0.0, 0.0
+    for q in range(h):
+        x = np.array([q, s])
+        u = ctl.setpoint_kw(q, x)
+        p, s = plant.step(s, q, u)
+        ctl.end_quarter(q, x, u, p, np.array([(q + 1) % h, s]))
+        peak = max(peak, p)
+    return peak
+
+
+def test_quarter_learner_finds_the_least_peak_schedule():
+    """All the day's heat (6) is due in its last quarter; the store holds it.  Requesting nothing costs
+    nothing until the must-run quarter (peak 6), so a myopic policy fails; the least peak, 2, is reached
+    only by charging ahead (at most 2 per quarter).  The learner (Boltzmann exploration, daily
+    refit by the backward sweep) must find that schedule, and act on it greedily."""
+    plant = StoragePlant(demand=np.array([0.0, 0.0, 0.0, 6.0]), capacity=6.0)
+    actions_kw = np.linspace(0.0, 6.0, 4)
+    best = least_peak(plant, actions_kw)
+    assert best == 2.0
+    s, myopic = 0.0, 0.0
+    for q in range(4):                      # never requesting anything: the must-run quarter sets the peak
+        p, s = plant.step(s, q, 0.0)
+        myopic = max(myopic, p)
+    assert myopic == 6.0
+    ctl = FqiPeakQuarter(p_max_kw=6.0, seed=0, n_actions=4, tau0=0.5, headroom_weight=0.0, horizon=4,
+                         features=("quarter_hour", "store"),
+                         fit_kwargs=dict(n_estimators=10, min_samples_leaf=1, baseline_leaf=None, n_jobs=1))
+    for day in range(20):
+        run_day(ctl, plant, day)
+    ctl.greedy = True
+    assert run_day(ctl, plant, 20) == best
+    a = ctl.tuples.arrays()
+    assert a["c"][a["day"] == 20].sum() == best   # the recorded raises of the greedy day add up to its peak
