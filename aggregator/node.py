@@ -385,6 +385,7 @@ def _natural(name: str):
 def run_identity(a) -> dict:
     """What a journal must agree on to be resumed by this run."""
     return {"controller": a.controller, "objective": a.objective, "seed": a.seed, "days": a.days,
+            "peak_policy": getattr(a, "peak_policy", None),
             "start": a.start.isoformat(), "buildings": a.buildings, "plant_dt": a.plant_dt,
             "dispatch_dt": a.dispatch_dt, "data": str(a.data) if a.data else None,
             "scenario": str(a.scenario) if a.scenario else None}
@@ -433,7 +434,7 @@ def main(argv: list[str] | None = None) -> int:
     if loaded is None:
         return code
     inputs, scenario, start_row = loaded
-    controller = make_controller(a.controller, a.objective, scenario, a.seed)
+    controller = make_controller(a.controller, a.objective, scenario, a.seed, getattr(a, "peak_policy", None))
     n = scenario.n_buildings
     logic = AggregatorLogic(controller, inputs, start_row, scenario.chp, a.dispatch_dt,
                             max_flow_kg_s=2.0 * SUBSTATION_MAX_FLOW_KG_S * n)  # = max_flow_target_kg_s(plant)

@@ -107,8 +107,10 @@ def prepare(cfg: RunConfig):
 
 
 def make_controller(name: str, objective: str, scenario: Scenario, seed: int,
-                    peak_policy: str = DEFAULT_PEAK_POLICY):
+                    peak_policy: str | None = DEFAULT_PEAK_POLICY):
+    """The controller `name` for `objective`; peak objective: `peak_policy` "daily" or "quarter" (None: the default)."""
     p_max = scenario.chp.max_thermal_kw
+    peak_policy = peak_policy or DEFAULT_PEAK_POLICY
     if name == "default":
         return DefaultController()
     if name == "random":

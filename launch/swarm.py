@@ -153,6 +153,8 @@ def _run_args(cfg) -> list[str]:
         a += ["--data", str(Path(cfg.data).resolve())]
     if cfg.scenario is not None:
         a += ["--scenario", str(Path(cfg.scenario).resolve())]
+    if cfg.objective == "peak" and getattr(cfg, "peak_policy", None):
+        a += ["--peak-policy", cfg.peak_policy]
     return a
 
 
@@ -586,6 +588,7 @@ def load_run_file(run_dir: Path, progress: bool):
 
 def cmd_swarm(a) -> int:
     from dhn.launch.simulate import InputError, RunConfig
+    from dhn.launch.cli import _peak_policy
     if a.resume is not None:
         try:
             cfg, opt = load_run_file(a.resume, progress=not a.quiet)
@@ -603,7 +606,7 @@ def cmd_swarm(a) -> int:
         return 2
     cfg = RunConfig(controller=a.controller, objective=a.objective, days=a.days, start=a.start, out=a.out,
                     buildings=a.buildings, seed=a.seed, data=a.data, scenario=a.scenario, plant_dt_s=a.plant_dt,
-                    dispatch_dt_s=a.dispatch_dt, progress=not a.quiet, mpc=not a.no_mpc)
+                    dispatch_dt_s=a.dispatch_dt, progress=not a.quiet, mpc=not a.no_mpc, **_peak_policy(a))
     opt = SwarmOptions(agents_per_process=a.agents_per_process, router=a.router, listen=a.listen,
                        realtime=a.realtime, prefix=a.prefix, apply=getattr(a, "apply", "award"),
                        valve_timing=getattr(a, "valve_timing", "deferred"),

@@ -31,6 +31,8 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--prefix", default=env_default("PREFIX", DEFAULT_PREFIX))
     ap.add_argument("--controller", choices=CONTROLLERS, default=env_default("CONTROLLER", "default"))
     ap.add_argument("--objective", choices=("arbitrage", "peak"), default=env_default("OBJECTIVE", "arbitrage"))
+    ap.add_argument("--peak-policy", choices=("daily", "quarter"), default=env_default("PEAK_POLICY", None),
+                    help="peak objective: one power level per day or per quarter-hour (default: dhn.aggregator.peak's)")
     ap.add_argument("--days", type=int, default=env_default("DAYS", 1, int))
     ap.add_argument("--start", type=parse_date, default=env_default("START", dt.date(2014, 1, 1), parse_date))
     ap.add_argument("--buildings", type=int, default=env_default("BUILDINGS", None, int))
