@@ -489,6 +489,35 @@ def policy_map_peak(grid_air, grid_out, setpoints, visited_x, visited_u, label, 
     return fig
 
 
+def policy_map_peak_quarter(quarters, grid_max, actions_map, day_max, day_setpoint, label, p_max_kw=None,
+                            day=None) -> Figure:
+    """Quarter-hour peak learner (aggregator.peak): greedy CHP setpoint over (quarter-hour, the day's running
+    maximum so far), the other features at day `day`'s measured values of each quarter; that day's running
+    maximum and setpoints drawn over it."""
+    fig = new_figure()
+    gs = fig.add_gridspec(1, 2, width_ratios=[40, 1])
+    ax = fig.add_subplot(gs[0, 0])
+    cax = fig.add_subplot(gs[0, 1])
+    hours = np.asarray(quarters, float) * Q_H
+    vmax = p_max_kw or float(np.nanmax(actions_map))
+    mesh = ax.pcolormesh(hours + Q_H / 2, grid_max, actions_map, cmap=POLICY_CMAP, shading="nearest", vmin=0,
+                         vmax=vmax)
+    fig.colorbar(mesh, cax=cax, label="greedy CHP setpoint [kW]")
+    if day_max is not None:
+        ax.step(hours, day_max, where="post", color="black", lw=1.6, label=f"day {day}: running maximum")
+    if day_setpoint is not None:
+        ax.step(hours, day_setpoint, where="post", color="#1f3fbf", lw=1.0, ls="--", label=f"day {day}: setpoint")
+    ax.set_xlim(0, 24)
+    ax.set_ylim(grid_max[0], grid_max[-1])
+    ax.set_xticks(range(0, 25, 3))
+    ax.set_xlabel("time of day [h]")
+    ax.set_ylabel("running maximum of 15-min CHP power so far today [kW]")
+    ax.set_title(f"Peak-shaving policy map, one decision per quarter-hour (FQI fitted on the run's tuples;\n"
+                 f"mean air and outdoor temperature as measured on day {day}) {label}", fontsize=10)
+    ax.legend(loc="upper left", fontsize=8)
+    return fig
+
+
 def policy_map_arbitrage(quarters, grid_air, actions_map, lam_day, visited, fixed: dict, label,
                          p_max_kw=None, day=None) -> Figure:
     """Greedy action over (quarter-hour, mean air temperature), other features fixed."""

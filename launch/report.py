@@ -325,6 +325,38 @@ def fit_peak_policy(run: RunData, n_grid: int = 41):
     return ga, go, sp, x, u
 
 
+def fit_peak_quarter_policy(run: RunData, day: int, n_grid: int = 45):
+    """Greedy setpoint of the quarter-hour peak learner (aggregator.peak) fitted on the run's tuples as the
+    controller does each morning, over (quarter-hour, running maximum), the other features at day `day`'s
+    recorded values of each quarter (median where the day is missing).  Returns (quarters, grid of the
+    running maximum, map (n_grid, 96), the day's running maximum, the day's setpoints)."""
+    from dhn.aggregator.peak import PEAK_QUARTER_N_ACTIONS, fit_peak_quarter_q
+    t = run.tuples
+    x, u, c, xn = (np.asarray(t[k], float) for k in ("x", "u", "c", "x_next"))
+    p = np.asarray(t["power_kw"], float) if "power_kw" in t else c
+    ok = (np.all(np.isfinite(x), axis=1) & np.isfinite(u) & np.isfinite(c) & np.isfinite(p)
+          & np.all(np.isfinite(xn), axis=1))
+    x, u, c, xn, p = x[ok], u[ok], c[ok], xn[ok], p[ok]
+    if x.shape[0] == 0:
+        raise ValueError("tuples.npz holds no usable quarter-hour peak transitions")
+    days = np.asarray(t["day"])[ok]
+    actions = np.linspace(0.0, run.p_max_kw, PEAK_QUARTER_N_ACTIONS)
+    model = fit_peak_quarter_q(actions, x, u, c, p, xn, int(run.summary.get("seed", 0) or 0))
+    quarters = np.arange(QUARTERS_PER_DAY)
+    rows = np.tile(np.median(x, axis=0), (QUARTERS_PER_DAY, 1))
+    rows[:, 0] = quarters
+    sel = days == day
+    day_max = day_sp = None
+    if sel.sum() == QUARTERS_PER_DAY:
+        rows = x[sel][np.argsort(x[sel][:, 0])]
+        day_max, day_sp = rows[:, -1].copy(), u[sel][np.argsort(x[sel][:, 0])]
+    gm = np.linspace(0.0, max(float(np.max(xn[:, -1])) * 1.1, 1.0), n_grid)
+    grid = np.repeat(rows, n_grid, axis=0)
+    grid[:, -1] = np.tile(gm, QUARTERS_PER_DAY)
+    amap = model.greedy(grid).reshape(QUARTERS_PER_DAY, n_grid).T
+    return quarters, gm, amap, day_max, day_sp
+
+
 def fit_arbitrage_policy(run: RunData, day: int, n_air: int = 41):
     """Greedy action of an FQI policy fitted on the run's tuples (costs priced at `day`'s heat price,
     as the controller does each morning) over (quarter-hour, mean air temp), other features at median."""
@@ -580,7 +612,12 @@ def render_report(run_dir: Path, day: int | None = None, out=None, err=None) -> 
         else:
             skip("peak_profile.png: no power series")
     if run.tuples is not None:
-        if run.objective == "peak":
+        names = [str(s) for s in run.tuples.get("feature_names", [])]
+        if run.objective == "peak" and names[-1:] == ["running_max_kw"]:
+            def _pm():
+                qs, gm, amap, dmax, dsp = fit_peak_quarter_policy(run, snap)
+                return F.policy_map_peak_quarter(qs, gm, amap, dmax, dsp, run.label, run.p_max_kw, snap)
+        elif run.objective == "peak":
             def _pm():
                 ga, go, sp, x, u = fit_peak_policy(run)
                 return F.policy_map_peak(ga, go, sp, x, u, run.label, run.p_max_kw)

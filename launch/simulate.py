@@ -55,18 +55,6 @@ class RunConfig:
     """... and its comfort-matched variants (the frontier, each arm's bound_share at its own comfort)."""
     bound_replay: bool = False
     """... and replay the bound's heat schedule on the real plant (one more plant run)."""
-    band_c: tuple[float, float] = (COMFORT_MIN_C, COMFORT_MAX_C)
-    """The comfort band (lo, hi) C of the agents, the MPC, the bound and every comfort figure (`--band`)."""
-    heating: str | None = None
-    """The buildings' heating system, "radiator" or "floor" (`--heating`); None: the scenario's."""
-    rule: bool = True
-    """fqi runs: also simulate the rule-based baseline (aggregator.rule)."""
-    bound: bool = True
-    """fqi runs: also solve the per-building perfect-foresight bound (aggregator.bound, launch.yardsticks)."""
-    bound_matched: bool = True
-    """... and its comfort-matched variants (the frontier, each arm's bound_share at its own comfort)."""
-    bound_replay: bool = False
-    """... and replay the bound's heat schedule on the real plant (one more plant run)."""
     peak_policy: str = DEFAULT_PEAK_POLICY   # peak objective: "daily" (the paper's) or "quarter" (aggregator.peak)
 
 
@@ -87,14 +75,7 @@ def prepare(cfg: RunConfig):
     lo, hi = cfg.band_c
     if not (0.0 < lo < hi < 40.0):
         raise InputError(f"--band: expected LO,HI in C with 0 < LO < HI < 40, got {lo},{hi}")
-    lo, hi = cfg.band_c
-    if not (0.0 < lo < hi < 40.0):
-        raise InputError(f"--band: expected LO,HI in C with 0 < LO < HI < 40, got {lo},{hi}")
     inputs, scenario = load_data_and_scenario(cfg.data, cfg.scenario, cfg.buildings)
-    try:
-        scenario = with_heating_system(scenario, cfg.heating)
-    except ScenarioError as e:
-        raise InputError(str(e)) from None
     try:
         scenario = with_heating_system(scenario, cfg.heating)
     except ScenarioError as e:
@@ -118,9 +99,6 @@ def make_controller(name: str, objective: str, scenario: Scenario, seed: int,
     if name == "rule":
         from dhn.aggregator.rule import RuleController
         return RuleController(p_max, objective)
-    if name == "rule":
-        from dhn.aggregator.rule import RuleController
-        return RuleController(p_max, objective)
     if objective == "peak":
         return FqiPeakQuarter(p_max, seed) if peak_policy == "quarter" else FqiPeak(p_max, seed)
     return FqiArbitrage(p_max, seed)
@@ -139,13 +117,6 @@ def simulate_arm(name: str, cfg: RunConfig, scenario: Scenario, inputs, start_ro
     else:
         ctl = make_controller(name, cfg.objective, scenario, cfg.seed, cfg.peak_policy)
     return run_arm(plant, ctl, cfg.days, cfg.dispatch_dt_s, bar, offset), ctl
-
-
-def make_plant(cfg: RunConfig, scenario: Scenario, inputs, start_row: int) -> Plant:
-    """A fresh plant of this run, carrying the run's comfort band (read by the agents and the recorder)."""
-    plant = Plant(scenario, inputs, start_row, seed=cfg.seed, dt_s=cfg.plant_dt_s)
-    plant.band_c = (float(cfg.band_c[0]), float(cfg.band_c[1]))
-    return plant
 
 
 def make_plant(cfg: RunConfig, scenario: Scenario, inputs, start_row: int) -> Plant:
