@@ -8,8 +8,8 @@ agents' valve commands when no market runs), applies the valves and steps. Every
 participant is bounded; a building left without a command is driven by the substation's own
 hysteresis watchdog (agents/thermostat.py) and counted.
 
-The per-step order mirrors launch.inprocess.run_arm exactly, so that the swarm gives the same
-trajectory as the in-process runner.
+The plant is stepped through `dhn.clock.run_quarter`, the same schedule the in-process runner
+(dhn.launch.inprocess.LocalLoop) drives, so that the swarm gives the same trajectory.
 """
 from __future__ import annotations
 
@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dhn.clock import QUARTERS_PER_DAY, DispatchClock, run_quarter
 from dhn.bus.keys import Keys
 from dhn.bus.messages import MAX_STEP, BusError, Malformed, decode, encode, safe_callback
 from dhn.bus.node_cli import add_run_args, setup_node
@@ -31,7 +32,6 @@ from dhn.bus.session import close_all, env_default, is_put, open_node_session
 from dhn.bus.security import parse_ids
 
 log = logging.getLogger("dhn.plant")
-QUARTERS_PER_DAY = 96
 
 
 # ---------------------------------------------------------------------------------------------- run options
@@ -100,7 +100,8 @@ class PlantNode:
         self.state = "waiting"
         self.stats = {"watchdog_valves": 0, "missing_valves": 0, "valve_mismatch": 0, "aggregator_waits_timed_out": 0,
                       "aggregator_outages": 0, "readings_resent": 0, "missing_awards": 0,
-                      "steps_without_clearing": 0, "joins": 0, "valve_commands": 0}
+                      "steps_without_clearing": 0, "joins": 0, "valve_commands": 0,
+                      "first_step_without_clearing": -1, "last_step_without_clearing": -1}
         self.cycle_s: list[float] = []
         self.step_s: list[float] = []
         self.wait_s: list[float] = []       # readings published -> valves in hand
@@ -114,6 +115,7 @@ class PlantNode:
         self.violation_kh = 0.0
         self.priority = 0.0                           # the last cleared priority p*
         self.quarter_end: dict | None = None          # the last quarter's record (the aggregator's quarter_end)
+        self._pending_quarter_end: dict | None = None  # the record the next readings carry to the aggregator
         self._entities = []
 
     # ------------------------------------------------------------------ bus
@@ -185,8 +187,10 @@ class PlantNode:
             self.stats["joins"] += len(give)
             p = self.plant
             air = p.air_c
+            from dhn.plant_sim.recorder import band_of
             bs = [{"id": i, "design_heat_kw": float(p.b.design_heat_kw[i]),
                    "nominal_supply_c": float(p.scenario.chp.supply_temp_c), "air_c": float(air[i]),
+                   "comfort_min_c": band_of(p)[0], "comfort_max_c": band_of(p)[1],
                    "valve_open": bool(self.valve_state[i])} for i in give]
         query.reply(self.keys.join, encode("join_reply", self.t, buildings=bs, n=self.n,
                                            dispatch_dt_s=self.dispatch_dt_s, plant_dt_s=float(p.dt_s), k=self.k,
@@ -395,6 +399,9 @@ class PlantNode:
                     self.wake_s.append(time.perf_counter() - self._t_clearing)
                 if clearing is None:
                     self.stats["steps_without_clearing"] += 1
+                    if self.stats["first_step_without_clearing"] < 0:
+                        self.stats["first_step_without_clearing"] = k
+                    self.stats["last_step_without_clearing"] = k
                 else:
                     self.priority = clearing["priority"]
                     self.cleared_k, self.cleared_priority = k, clearing["priority"]
@@ -455,14 +462,11 @@ class PlantNode:
         return valves
 
     def run(self) -> dict:
-        """The whole run (the loop of launch.inprocess.run_arm); returns this node's records."""
+        """The whole run, quarter by quarter through dhn.clock.run_quarter; returns this node's records."""
         from dhn.plant_sim.recorder import QuarterRecorder
-        p = self.plant
-        ppd = int(round(self.dispatch_dt_s / p.dt_s))
-        if ppd < 1 or abs(ppd * p.dt_s - self.dispatch_dt_s) > 1e-9:
-            raise ValueError("dispatch_dt_s must be a multiple of the plant step")
-        steps_per_q = int(round(900.0 / p.dt_s))
-        self.dispatch_per_q = steps_per_q // ppd
+        clock = DispatchClock.of(self.plant.dt_s, self.dispatch_dt_s)
+        ppd = clock.plant_per_dispatch
+        self.dispatch_per_q = clock.dispatch_per_quarter
         self.n_steps = self.days * QUARTERS_PER_DAY * self.dispatch_per_q
         self.rec = QuarterRecorder(self.days, self.n)
         self.violation_kh = 0.0
@@ -473,7 +477,7 @@ class PlantNode:
             q_start, wall_before = self._restore(self.resume_state)
             log.warning("plant: resumed from %s at step %d (quarter %d)", self.checkpoints.path, self.k, q_start)
         p, rec = self.plant, self.rec
-        quarter_end = self.quarter_end
+        self._pending_quarter_end = self.quarter_end
         self.declare()
         t_join = time.monotonic()
         all_joined = self.wait_start()
@@ -481,51 +485,57 @@ class PlantNode:
         self.publish_status("running")
         t0 = time.monotonic() - wall_before
         t_k0 = time.monotonic() - self.k * self.dispatch_dt_s / self.realtime if self.realtime > 0 else 0.0
-        t_prev = None
+        timing = {"prev": None, "ts": 0.0, "sp": None}
+
+        def dispatch(i: int) -> np.ndarray:
+            """Dispatch instant i of the quarter: readings out, then the setpoint (i = 0) and the valves in."""
+            k = self.k
+            if self.realtime > 0:
+                delay = t_k0 + k * self.dispatch_dt_s / self.realtime - time.monotonic()
+                if delay > 0:
+                    self.stop.wait(delay)
+            now = time.perf_counter()
+            if timing["prev"] is not None:
+                self.cycle_s.append(now - timing["prev"])
+            timing["prev"] = now
+            with self.cond:   # an aggregator that comes up during step k joins at k+1
+                self.agg_at_publish = self.aggregator_alive
+            self._readings_k = self.readings_msg(self._pending_quarter_end, False)
+            self.pub_readings.put(self._readings_k)
+            self._pending_quarter_end = None
+            wd = self.watchdog.update(p.air_c)
+            if i == 0:
+                timing["sp"] = self.wait_setpoint(k)
+            valves = self.gather_valves(k, wd)
+            self.valve_state = valves
+            timing["ts"] = time.perf_counter()
+            self.wait_s.append(timing["ts"] - now)
+            return valves
+
+        def after_step(s: int) -> None:
+            if s % ppd == ppd - 1 or s == clock.plant_per_quarter - 1:
+                self.step_s.append(time.perf_counter() - timing["ts"])
+            if self.stop.is_set():
+                raise KeyboardInterrupt
+
         for gq in range(q_start, self.days * QUARTERS_PER_DAY):
             d, q = divmod(gq, QUARTERS_PER_DAY)
-            sp = None
-            for s in range(steps_per_q):
-                if s % ppd == 0:
-                    k = self.k
-                    if self.realtime > 0:
-                        delay = t_k0 + k * self.dispatch_dt_s / self.realtime - time.monotonic()
-                        if delay > 0:
-                            self.stop.wait(delay)
-                    now = time.perf_counter()
-                    if t_prev is not None:
-                        self.cycle_s.append(now - t_prev)
-                    t_prev = now
-                    with self.cond:   # an aggregator that comes up during step k joins at k+1
-                        self.agg_at_publish = self.aggregator_alive
-                    self._readings_k = self.readings_msg(quarter_end, False)
-                    self.pub_readings.put(self._readings_k)
-                    quarter_end = None
-                    wd = self.watchdog.update(p.air_c)
-                    if s == 0:
-                        sp = self.wait_setpoint(k)
-                    valves = self.gather_valves(k, wd)
-                    self.valve_state = valves
-                    ts = time.perf_counter()
-                    self.wait_s.append(ts - now)
-                p.step(valves)
-                rec.after_step(p)
-                if s % ppd == ppd - 1 or s == steps_per_q - 1:
-                    self.step_s.append(time.perf_counter() - ts)
-                if self.stop.is_set():
-                    raise KeyboardInterrupt
+            timing["sp"] = None
+            run_quarter(p, rec, clock, dispatch, after_step)
+            sp = timing["sp"]
             viol = rec._viol
             p_mean = rec.end_quarter(p, sp, self.priority if self.market else None)
             self.violation_kh += viol
             quarter_end = {"q": d * QUARTERS_PER_DAY + q, "day": d, "quarter": q, "mean_kw": float(p_mean),
                            "day_peak_kw": rec.day_peak_kw(d) if q == QUARTERS_PER_DAY - 1 else None}
+            self._pending_quarter_end = quarter_end
             if self.checkpoints is not None:
                 self.quarter_end = quarter_end
                 self.checkpoints.save(self.k - 1, gq, self._state(gq + 1, time.monotonic() - t0))
             if self.progress and q % 8 == 7:
                 print(f"plant: day {d + 1}/{self.days} quarter {q + 1}/96 "
                       f"({time.monotonic() - t0:.1f} s wall)", file=sys.stderr, flush=True)
-        self.pub_readings.put(self.readings_msg(quarter_end, True))
+        self.pub_readings.put(self.readings_msg(self._pending_quarter_end, True))
         wall = time.monotonic() - t0
         if self.market and self.apply == "award":   # check the last step's commands too
             last = self.k - 1

@@ -232,6 +232,7 @@ def _find_monitor_config(p: subprocess.Popen, lines: list[str], timeout_s: float
     return found[0]
 
 
+@pytest.mark.slow
 def test_swarm_under_attack_gives_the_same_run_as_simulate(tmp_path):
     """`dhn swarm --buildings 8 --days 1 --controller random --agents-per-process 2` (credentials and ACL on by
     default) while attackers publish throughout: clients without credentials keep trying to connect, a stolen
@@ -246,6 +247,9 @@ def test_swarm_under_attack_gives_the_same_run_as_simulate(tmp_path):
     t0 = time.monotonic()
     p = subprocess.Popen([sys.executable, "-m", "dhn", "swarm", "--listen", ep, "--prefix", prefix, "--quiet",
                           "--timeout", "300", "--buildings", "8", "--days", "1", "--controller", "random",
+                          # paced to last >= 60 s of wall time: the monitor and the attackers, started once the
+                          # credentials exist, see the run however slowly a loaded machine starts them
+                          "--realtime", "1440",
                           "--agents-per-process", "2", "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
@@ -262,8 +266,9 @@ def test_swarm_under_attack_gives_the_same_run_as_simulate(tmp_path):
             ["router.json5", "credentials.txt", "plant.json5", "aggregator.json5", "monitor.json5"]
             + [f"agents-{j}.json5" for j in range(4)])
         assert all(os.stat(f).st_mode & 0o777 == 0o600 for f in zdir.iterdir())
-        stolen = tmp_path / "stolen-agents-0.json5"        # a copy: the launcher removes its own at the end
+        stolen = tmp_path / "stolen-agents-0.json5"        # copies: the launcher removes its own at the end
         shutil.copy(zdir / "agents-0.json5", stolen)
+        mon_cfg = Path(shutil.copy(mon_cfg, tmp_path / "monitor.json5"))
         mon = subprocess.Popen([sys.executable, "-m", "dhn", "monitor", "--connect", ep, "--prefix", prefix,
                                 "--once", "--json", "--timeout", "60", "--zenoh-config", str(mon_cfg)], cwd=REPO,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

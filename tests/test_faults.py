@@ -231,10 +231,14 @@ def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
     gaps = [(a, b) for a, b in zip(clear_ks, clear_ks[1:]) if b > a + 1]
     assert len(gaps) == 1 and gaps[0][0] >= k_kill - 1, gaps
     k_last, k_first = gaps[0]
-    outage = st["steps_without_clearing"]     # the plant's count; the observer's gap also holds the steps it missed
-    # while reconnecting itself; + 1: the clearing in flight when the router died may reach the observer's
-    # session and not the plant's (or the other way round)
-    assert 10 <= outage <= k_first - k_last, (st, gaps)
+    # the plant's own outage: one contiguous stretch of steps stepped without a clearing, from the kill (the
+    # clearing in flight when the router died may reach one session and not the other: the stretch starts within
+    # one step of the observer's gap); its length differs from the gap by how much sooner or later each session
+    # reconnected, so the two are not compared
+    outage = st["steps_without_clearing"]
+    first, last = st["first_step_without_clearing"], st["last_step_without_clearing"]
+    assert outage >= 10 and last - first + 1 == outage, st
+    assert first >= k_kill - 1 and abs(first - (k_last + 1)) <= 1, (st, gaps)
     assert st["valve_mismatch"] == 0, st
     # the agents' failover: thermostat commands right after they reconnect, then back to the market
     thermo = sorted(k for k, m in modes.items() if "thermostat" in m)
