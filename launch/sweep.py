@@ -47,7 +47,7 @@ DEFAULT_MAX_ATTEMPTS = 3
 CELL_TASK_NAME = "dhn_sweep_cell"
 """The Ray task's name: a worker running a cell is titled `ray::dhn_sweep_cell`."""
 RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0",
-           # the raylet waits this long for its agents; the default (~15 s) is too short on a loaded host
+           # the raylet's wait for its agents to register; the default is short for a loaded host
            "RAY_agent_register_timeout_ms": "120000"}
 
 
@@ -298,7 +298,7 @@ def store_cell(out: Path, cell: Cell, result: dict, attempts: int) -> None:
     record = {"schema": SCHEMA, "cell": cell.cell_id, "axes": cell.axes, "argv": list(cell.argv),
               "attempts": attempts, "node_ip": result.get("node_ip"), "node_id": result.get("node_id"),
               "hostname": result.get("hostname"), "pid": result.get("pid"), "elapsed_s": result.get("elapsed_s"),
-              "finished_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")}
+              "finished_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")}
     (part / "cell.json").write_text(json.dumps(record, indent=1, default=str) + "\n")
     fd = os.open(part, os.O_RDONLY)
     try:
@@ -407,6 +407,11 @@ def write_sweep_record(spec: Spec, out: Path, extra: dict) -> None:
 
 
 # ------------------------------------------------------------------ Ray
+LOCAL_START_TRIES = 3
+"""A local Ray start that times out is tried again (its raylet gives its agents a fixed ~15 s to report their
+ports and aborts when a loaded host is slower: ray-project/ray#65983)."""
+
+
 def start_ray(address: str | None = None, num_cpus: int | None = None) -> tuple[bool, float]:
     """Join the cluster at `address`, or start Ray on this machine's cores (no dashboard, quiet).
 
@@ -423,8 +428,17 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> tuple[
     if address:
         ray.init(address=address, **common)
     else:
-        ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
-                 object_store_memory=256 * 2 ** 20, **common)
+        for attempt in range(1, LOCAL_START_TRIES + 1):
+            try:
+                ray.init(address="local", num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
+                         object_store_memory=256 * 2 ** 20, **common)
+                break
+            except Exception as e:           # Ray raises a bare Exception when its node does not come up
+                ray.shutdown()
+                if attempt == LOCAL_START_TRIES or "timed out during startup" not in str(e):
+                    raise
+                log.warning("local Ray did not start (%s); trying again (%d of %d)", str(e).splitlines()[0],
+                            attempt + 1, LOCAL_START_TRIES)
     return True, time.monotonic() - t0
 
 
@@ -507,6 +521,8 @@ def run_sweep(spec: Spec, out: Path, address: str | None = None, max_attempts: i
     validate(spec)
     out.mkdir(parents=True, exist_ok=True)
     (out / "cells").mkdir(exist_ok=True)
+    for stale in (out / "cells").glob(".*.partial-*"):      # a killed driver's half-moved cell: not finished
+        shutil.rmtree(stale, ignore_errors=True)
     write_sweep_record(spec, out, {"status": "running"})
     todo = [c for c in spec.cells if not is_finished(out, c)]
     started, ray_s = (False, 0.0)
