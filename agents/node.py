@@ -40,6 +40,7 @@ from dhn.bus.node_cli import setup_logging  # noqa: E402
 from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session  # noqa: E402
 from dhn.bus.security import parse_ids  # noqa: E402
 from dhn.bus.readings import Readings  # noqa: E402
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C  # noqa: E402
 
 log = logging.getLogger("dhn.agent")
 FAILOVER_AFTER = 2
@@ -121,8 +122,9 @@ class AgentNode:
         bs = sorted(m["buildings"], key=lambda b: b["id"])
         self.ids = [b["id"] for b in bs]
         self.n = m["n"]
+        band = (bs[0].get("comfort_min_c") or COMFORT_MIN_C, bs[0].get("comfort_max_c") or COMFORT_MAX_C)
         self.pool = AgentPool(np.array([b["design_heat_kw"] for b in bs]), bs[0]["nominal_supply_c"],
-                              np.array([b["air_c"] for b in bs]))
+                              np.array([b["air_c"] for b in bs]), band_c=band)
         self.pool.hysteresis.valve_open = np.array([b["valve_open"] for b in bs], dtype=bool)
         k = self.keys
         lv = self.s.liveliness()
@@ -185,7 +187,7 @@ class AgentNode:
             if r.outdoor_c == self._flow_outdoor_c:
                 # L_d depends on the outdoor temperature alone (a 15-minute input): the same floats as
                 # pool.bids(r) recomputing it, without the numpy calls
-                pool.corner = corner = corner_priority(r.air_c)
+                pool.corner = corner = corner_priority(r.air_c, *pool.band_c)
                 flow = pool.flow
             else:
                 corner, flow = pool.bids(r)

@@ -17,6 +17,10 @@ from dhn.aggregator.state import ARBITRAGE_FEATURES, PEAK_FEATURES
 QUARTERS_PER_DAY = 96
 
 
+CONTROLLER_NAMES = ("default", "random", "rule", "fqi")
+"""`--controller` choices: the classes here, and the rule-based baseline in aggregator.rule."""
+
+
 @dataclass
 class DayContext:
     """What the aggregator knows at the start of a day: day-ahead prices, the weather forecast."""

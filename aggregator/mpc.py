@@ -51,12 +51,14 @@ from scipy.optimize import linprog
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext
 from dhn.aggregator.costs import QUARTER_H, thermal_price_eur_mwh
 from dhn.aggregator.state import MEASURED_FEATURES
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
 from dhn.plant_sim.buildings import infiltration_factor, internal_gains_w
 from dhn.clock import QUARTER_S
 
 AIR, ENV, HEAT = 0, 1, 2
-DEFAULT_BAND_C = (19.5, 20.5)
-"""Band on the mean air temperature (the comfort band itself: see the module doc for the measured comfort)."""
+DEFAULT_BAND_C = (COMFORT_MIN_C, COMFORT_MAX_C)
+"""Band on the mean air temperature (the comfort band itself: see the module doc for the measured comfort);
+a run's `--band` replaces it (MpcController(band_c=...))."""
 SLACK_EUR_PER_K_QUARTER = 1000.0
 
 

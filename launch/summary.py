@@ -17,9 +17,11 @@ import numpy as np
 
 from dhn.aggregator.controllers import QUARTERS_PER_DAY
 from dhn.aggregator.costs import arbitrage_lower_bound_eur, metric_m, quarter_cost_eur
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
 
 DAILY_KEYS = ("day", "date", "heat_mwh", "cost_eur", "peak_kw", "baseline_cost_eur", "baseline_peak_kw",
-              "baseline_comfort_violation_kh", "mpc_cost_eur", "tracking_rmse_kw", "lower_bound_eur", "metric_M",
+              "baseline_comfort_violation_kh", "mpc_cost_eur", "rule_cost_eur", "bound_cost_eur", "bound_peak_kw",
+              "tracking_rmse_kw", "lower_bound_eur", "metric_M",
               "mean_outdoor_c", "pipe_loss_mwh", "comfort_violation_kh", "min_air_c", "max_air_c")
 
 
@@ -31,12 +33,12 @@ def day_cost_eur(arm, lam: np.ndarray, d: int) -> float:
     return float(np.sum(quarter_cost_eur(_day(arm.chp_kw, d), _day(lam, d))))
 
 
-def tracking_rmse_kw(arm, d: int) -> float | None:
+def tracking_rmse_kw(arm, d: int, band_c: tuple[float, float] = (COMFORT_MIN_C, COMFORT_MAX_C)) -> float | None:
     """RMSE of the 15-min mean CHP power against the setpoint over in-band quarters of day d."""
     sp = _day(arm.setpoint_kw, d)
     if np.all(np.isnan(sp)):
         return None
-    ok = (~np.isnan(sp)) & (_day(arm.mean_air_c, d) >= 19.5) & (_day(arm.mean_air_c, d) <= 20.5)
+    ok = (~np.isnan(sp)) & (_day(arm.mean_air_c, d) >= band_c[0]) & (_day(arm.mean_air_c, d) <= band_c[1])
     if not ok.any():
         return None
     e = _day(arm.chp_kw, d)[ok] - sp[ok]
@@ -44,7 +46,9 @@ def tracking_rmse_kw(arm, d: int) -> float | None:
 
 
 def daily_rows(main, start: dt.date, days: int, lam: np.ndarray, outdoor_c: np.ndarray,
-               baseline=None, mpc=None, p_max_kw: float = 1100.0) -> list[dict]:
+               baseline=None, mpc=None, p_max_kw: float = 1100.0,
+               band_c: tuple[float, float] = (COMFORT_MIN_C, COMFORT_MAX_C)) -> list[dict]:
+    # rule_cost_eur, bound_cost_eur and bound_peak_kw are filled by launch.yardsticks
     """One dict per day with the DAILY_KEYS of CONTRACTS.md."""
     rows = []
     for d in range(days):
@@ -55,7 +59,8 @@ def daily_rows(main, start: dt.date, days: int, lam: np.ndarray, outdoor_c: np.n
             "cost_eur": cost,
             "peak_kw": float(_day(main.chp_kw, d).max()),
             "baseline_cost_eur": None, "baseline_peak_kw": None, "baseline_comfort_violation_kh": None,
-            "mpc_cost_eur": None, "tracking_rmse_kw": tracking_rmse_kw(main, d),
+            "mpc_cost_eur": None, "rule_cost_eur": None, "bound_cost_eur": None, "bound_peak_kw": None,
+            "tracking_rmse_kw": tracking_rmse_kw(main, d, band_c),
             "lower_bound_eur": None, "metric_M": None,
             "mean_outdoor_c": float(_day(outdoor_c, d).mean()),
             "pipe_loss_mwh": float(_day(main.pipe_loss_kwh, d).sum() / 1000.0),

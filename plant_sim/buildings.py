@@ -42,6 +42,29 @@ class BuildingType:
 STANDARD_BUILDING = BuildingType()
 """Detached house, 103 m2, 452 m3, 9.8 kW at 20 C inside and -8 C outside (docs/BUILDING.md)."""
 
+HEATING_SYSTEMS = ("radiator", "floor")
+"""The buildings' heating system (a scenario property, `--heating`): radiators (the paper's, the
+standard building's C_h and UA_ha) or floor heating in a cement screed (docs/BUILDING.md, "Floor heating")."""
+SCREED_THICKNESS_M = 0.045
+"""Cement screed over the pipes: EN 1264-4's minimum cover of 45 mm."""
+SCREED_DENSITY_KG_M3 = 2000.0
+SCREED_CP_J_KG_K = 1000.0
+"""Cement screed, EN ISO 10456 design values (about 2000 kg/m3, 1000 J/(kg K))."""
+FLOOR_SURFACE_W_M2_K = 10.8
+"""Total heat-transfer coefficient floor surface to room, EN 1264 (q = 8.92 (T_floor - T_room)^1.1
+W/m2 is about 10.8 W/(m2 K) at a 9 K difference)."""
+
+
+def with_heating(b: BuildingType, heating: str) -> BuildingType:
+    """`b` with this heating system: "radiator" leaves it as it is; "floor" puts a screed over the whole
+    living area, C_h = area x thickness x density x c_p and UA_ha = area x EN 1264's surface coefficient."""
+    if heating == "radiator":
+        return b
+    if heating != "floor":
+        raise ValueError(f"heating: expected one of {HEATING_SYSTEMS}, got {heating!r}")
+    c_h = b.living_area_m2 * SCREED_THICKNESS_M * SCREED_DENSITY_KG_M3 * SCREED_CP_J_KG_K
+    return replace(b, c_heating_j_k=c_h, ua_emitter_w_k=b.living_area_m2 * FLOOR_SURFACE_W_M2_K)
+
 SAMPLED_FIELDS = (
     "c_air_j_k", "c_envelope_j_k", "c_heating_j_k",
     "ua_air_envelope_w_k", "ua_envelope_out_w_k", "ua_infiltration_w_k", "ua_emitter_w_k",

@@ -16,7 +16,7 @@ from typing import Any
 
 from dhn.physics import DESIGN_OUTDOOR_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
 from dhn.substation import HEATING_CURVE_DESIGN_C, open_flow_kg_s
-from dhn.plant_sim.buildings import STANDARD_BUILDING, BuildingType, design_heat_kw
+from dhn.plant_sim.buildings import HEATING_SYSTEMS, STANDARD_BUILDING, BuildingType, design_heat_kw, with_heating
 
 DEFAULT_SCENARIO_PATH = Path(__file__).with_name("default_data") / "paper_100.toml"
 
@@ -75,6 +75,8 @@ class Scenario:
     pump_max_head_kpa: float = 800.0
     substation_min_dp_kpa: float = 50.0
     source: str = "built-in"
+    heating: str = "radiator"
+    """The buildings' heating system, "radiator" or "floor" (plant_sim.buildings.with_heating)."""
 
     @property
     def n_buildings(self) -> int:
@@ -229,8 +231,12 @@ def scenario_from_dict(doc: dict, file: str = "<scenario>") -> Scenario:
             out.append(index[v])
         return out or [0]
 
+    heating = sc.get("heating", "radiator")
+    if heating not in HEATING_SYSTEMS:
+        raise ScenarioError(f"{file}: scenario.heating: expected one of {list(HEATING_SYSTEMS)}, got {heating!r}")
+    buildings = [replace(b, kind=with_heating(b.kind, heating)) for b in buildings]
     return Scenario(
-        name=str(sc.get("name", file)), chp=chp, node_ids=ids, pipes=pipes, buildings=buildings,
+        name=str(sc.get("name", file)), chp=chp, heating=heating, node_ids=ids, pipes=pipes, buildings=buildings,
         pipe_types=sorted(types.values(), key=lambda t: t.dn),
         measured_supply_nodes=_nodes("measured_supply_nodes"),
         measured_return_nodes=_nodes("measured_return_nodes"),
@@ -336,6 +342,19 @@ def scenario_to_toml(doc: dict) -> str:
             out += [f"{k} = {val(v)}" for k, v in row.items()]
             out.append("")
     return "\n".join(out)
+
+
+def with_heating_system(sc: Scenario, heating: str | None) -> Scenario:
+    """The scenario with every building on this heating system (`--heating`; None keeps the file's).
+    A scenario whose buildings already have floor heating is not converted twice."""
+    if heating is None or heating == sc.heating:
+        return sc
+    if heating not in HEATING_SYSTEMS:
+        raise ScenarioError(f"--heating: expected one of {list(HEATING_SYSTEMS)}, got {heating!r}")
+    if sc.heating != "radiator":
+        raise ScenarioError(f"{sc.source}: scenario.heating: {sc.heating!r} cannot be turned into {heating!r}")
+    return replace(sc, heating=heating, buildings=[replace(b, kind=with_heating(b.kind, heating))
+                                                   for b in sc.buildings])
 
 
 def build_scenario(scenario_file: Path | None, n_buildings: int | None, catalog: list[PipeType] | None) -> Scenario:

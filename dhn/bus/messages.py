@@ -190,6 +190,8 @@ class Building(msgspec.Struct, kw_only=True):
     nominal_supply_c: TempC
     air_c: TempC
     valve_open: bool
+    comfort_min_c: TempC | None = None
+    comfort_max_c: TempC | None = None
 
 
 class JoinReply(Message, kw_only=True):

@@ -1,0 +1,439 @@
+"""The physical yardstick: a perfect-foresight LP over every building's own linear model (pure logic).
+
+What the buildings can give at best, with perfect knowledge of every parameter, the weather, the
+sun, the gains and the prices, and a free hand on every building's heat (no market, no PI, no
+network dynamics): no controller that sends heat through the real network can do better at the
+same comfort, up to the approximations listed here.
+
+Model. Each building is the plant's 3-state RC model (plant_sim.buildings) integrated exactly as
+the plant does: backward Euler at the plant step (60 s), wind, sun and outdoor temperature of the
+15-min row, internal gains per step. Its heat Q_t (kW, into the heating-system node) is held over
+each quarter-hour, so per quarter x_{t+1} = A_t x_t + B_t Q_t + W_t is exact for a constant Q. The
+air temperature is checked at `POINTS` instants of every quarter (affine in x_t, Q_t as well).
+
+Limits. 0 <= Q_t <= g_t (T_s - T_h), the heat the substation passes with its valve open:
+g_t = m c_p (1 - exp(-UA_hx / (m c_p))) at the open-valve flow m of row t and the CHP supply
+temperature T_s, T_h taken as the mean of the quarter's two end values (linear in the states).
+The CHP cap couples the buildings: sum_b Q_b,t + L_t <= P_max. It hardly binds (issue 15), so the
+LP is solved per building and the cap is checked afterwards (`BoundResult.cap_violations`).
+
+Pipe losses: the documented approximation is an additive loss L_t per quarter equal to what the
+network lost under the default controller in that quarter (the supply temperature is fixed at the
+CHP, so the loss hardly depends on the flow). The CHP power is sum_b Q_b,t + L_t; L_t adds the
+same cost to every variant and does not move the optimum.
+
+Horizon: the whole run in one LP per building, starting from the plant's initial state and ending
+with at least the stored heat (C_a T_a + C_b T_b + C_h T_h) the building has at the end of the
+default run. Whole-run because a day-chained LP needs an end-of-day condition, and every choice
+is arbitrary: "at least the start energy" is infeasible when the weather cools, a free end takes
+heat out of storage that cannot be taken every day (issue 15's measurements). Over a whole run
+the only end condition is the run's last midnight, where ending like the default keeps the
+comparison with the arms energy-neutral.
+
+Comfort: a slack e >= 0 per checked instant, lo - e <= T_air <= hi + e; its K h are
+e x 0.25 h / POINTS. The strict bound prices them at `STRICT_EUR_PER_KH` (the least comfort
+violation the building physically allows, e.g. when the sun pushes it above the band with the
+heat off, then the least cost). The comfort-matched bound at a budget B of K h: by weak duality,
+for every price mu >= 0, sum_b min(cost_b + mu Kh_b) - mu B is below the least cost at K h <= B,
+so the solutions on a grid of mu give a valid lower envelope, exact at the grid's points
+(`matched_cost_eur`). The same grid is the cost-versus-comfort frontier.
+
+Peak shaving (`peak_bound_kw`): the day's least largest 15-min CHP power, one LP over all the
+buildings of that day (the peak couples them), chained from day to day.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+from dhn.aggregator.costs import QUARTER_H
+from dhn.physics import WATER_CP_J_KG_K
+from dhn.plant_sim.buildings import infiltration_factor, internal_gains_w
+from dhn.substation import open_flow_kg_s
+
+QUARTERS_PER_DAY = 96
+ROW_S = 900.0
+POINTS = 2
+"""Instants per quarter-hour where the air is held in the band (mid-quarter and its end)."""
+STRICT_EUR_PER_KH = 5000.0
+"""Price of a kelvin-hour outside the band in the strict bound: far above any heat price saving."""
+MU_GRID_EUR_PER_KH = (0.5, 2.0, 8.0, 32.0)
+"""Comfort prices of the frontier (EUR per K h outside the band); with the strict one on top."""
+AIR, ENV, HEAT = 0, 1, 2
+
+
+@dataclass
+class QuarterModels:
+    """One building's quarter-hour maps over R rows: x_{t+1} = A x_t + B Q_t + W; air at the checked
+    instants T = Pa x_t + Pb Q_t + Pw; heat limit Q_t <= g_t (T_s - (T_h,t + T_h,t+1) / 2)."""
+
+    a: np.ndarray    # (R, 3, 3)
+    b: np.ndarray    # (R, 3) per kW
+    w: np.ndarray    # (R, 3)
+    pa: np.ndarray   # (R, P, 3)
+    pb: np.ndarray   # (R, P)
+    pw: np.ndarray   # (R, P)
+    g_kw_k: np.ndarray    # (R,) exchanger conductance with the valve open, kW/K
+    supply_c: float
+
+
+def _rows_inputs(inputs, row0: int, n: int):
+    sl = slice(row0, row0 + n)
+    return (np.asarray(inputs.outdoor_c[sl], float), np.asarray(inputs.wind_m_s[sl], float),
+            np.asarray(inputs.solar_w_m2[sl], float))
+
+
+def quarter_models(bld, i: int, inputs, row0: int, n_rows: int, dt_s: float = 60.0, supply_c: float = 70.0,
+                   points: int = POINTS, radiant_frac: float = 0.0) -> QuarterModels:
+    """The quarter maps of building i (plant.b arrays) for rows row0 .. row0 + n_rows - 1, as the plant
+    integrates it (backward Euler at dt_s, the heat an input of the heating node)."""
+    sub = int(round(ROW_S / dt_s))
+    t_out, wind, sol = _rows_inputs(inputs, row0, n_rows)
+    ca, cb, ch = bld.c_air_j_k[i], bld.c_envelope_j_k[i], bld.c_heating_j_k[i]
+    ua_ab, ua_bo, ua_ha = bld.ua_air_envelope_w_k[i], bld.ua_envelope_out_w_k[i], bld.ua_emitter_w_k[i]
+    ua_inf = bld.ua_infiltration_w_k[i] * np.array([infiltration_factor(float(v)) for v in wind])
+    gc, gr = ua_ha * (1.0 - radiant_frac), ua_ha * radiant_frac
+    cdt = np.array([ca, cb, ch]) / dt_s
+    k = np.zeros((n_rows, 3, 3))
+    k[:, 0, 0] = cdt[0] + ua_inf + ua_ab + gc
+    k[:, 0, 1] = k[:, 1, 0] = -ua_ab
+    k[:, 0, 2] = k[:, 2, 0] = -gc
+    k[:, 1, 1] = cdt[1] + ua_ab + ua_bo + gr
+    k[:, 1, 2] = k[:, 2, 1] = -gr
+    k[:, 2, 2] = cdt[2] + gc + gr
+    s_inv = np.linalg.inv(k)                       # x_new = s_inv (cdt x_old + e)
+    m = s_inv * cdt[None, None, :]
+    e0 = np.zeros((n_rows, 3))
+    e0[:, 0] = ua_inf * t_out + sol @ bld.solar_air_m2[i]
+    e0[:, 1] = ua_bo * t_out + sol @ bld.solar_envelope_m2[i]
+    quarter = (row0 + np.arange(n_rows)) % QUARTERS_PER_DAY
+    hours = ((quarter[:, None] * ROW_S + np.arange(sub)[None, :] * dt_s + 0.5 * dt_s) / 3600.0) % 24.0
+    h = (hours - bld.gain_phase_h[i]) % 24.0
+    gains = internal_gains_w(SimpleNamespace(internal_gain_w=bld.internal_gain_w[i], gain_phase_h=0.0), h)               # (R, sub) W, the plant's profile of building i
+    check = sorted({int(round(sub * (j + 1) / points)) for j in range(points)})
+    a = np.broadcast_to(np.eye(3), (n_rows, 3, 3)).copy()
+    bq = np.zeros((n_rows, 3))
+    w = np.zeros((n_rows, 3))
+    pa, pb, pw = [], [], []
+    heat_col = s_inv[:, :, HEAT] * 1000.0          # per kW into the heating node
+    for j in range(sub):
+        e = e0.copy()
+        e[:, 0] += gains[:, j]
+        a = np.einsum("rij,rjk->rik", m, a)
+        bq = np.einsum("rij,rj->ri", m, bq) + heat_col
+        w = np.einsum("rij,rj->ri", m, w) + np.einsum("rij,rj->ri", s_inv, e)
+        if j + 1 in check:
+            pa.append(a[:, AIR, :].copy()); pb.append(bq[:, AIR].copy()); pw.append(w[:, AIR].copy())
+    mflow = open_flow_kg_s(t_out, supply_c, bld.design_heat_kw[i])
+    mcp = mflow * WATER_CP_J_KG_K
+    g = mcp * (1.0 - np.exp(-bld.ua_exchanger_w_k[i] / mcp)) / 1000.0
+    return QuarterModels(a, bq, w, np.stack(pa, 1), np.stack(pb, 1), np.stack(pw, 1), g, float(supply_c))
+
+
+def stored_heat_weights(bld, i: int) -> np.ndarray:
+    """(C_a, C_b, C_h) of building i, J/K: its stored heat is their dot product with the states."""
+    return np.array([bld.c_air_j_k[i], bld.c_envelope_j_k[i], bld.c_heating_j_k[i]])
+
+
+@dataclass
+class DayLp:
+    """One building-day condensed on its heat Q (n,) kW from a known start state:
+    air at the checked instants T = t_free + t_gain Q ((n P,)), heating node after each quarter
+    Th = h_free + h_gain Q ((n,)), states after the last quarter x_end = e_free + e_gain Q ((3,))."""
+
+    t_free: np.ndarray
+    t_gain: np.ndarray
+    h_free: np.ndarray
+    h_gain: np.ndarray
+    e_free: np.ndarray
+    e_gain: np.ndarray
+    g_kw_k: np.ndarray
+    supply_c: float
+    x0: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.h_free.shape[0]
+
+    @property
+    def points(self) -> int:
+        return self.t_free.shape[0] // self.n
+
+
+def condense(qm: QuarterModels, t0: int, n: int, x0: np.ndarray) -> DayLp:
+    """The n quarters from index t0 of `qm` as affine maps of the heat schedule (DayLp)."""
+    P = qm.pa.shape[1]
+    x = np.asarray(x0, float).copy()
+    sens = np.zeros((3, n))
+    t_free = np.empty(n * P); t_gain = np.zeros((n * P, n))
+    h_free = np.empty(n); h_gain = np.zeros((n, n))
+    for t in range(n):
+        r = t0 + t
+        for p in range(P):
+            k = t * P + p
+            t_free[k] = qm.pa[r, p] @ x + qm.pw[r, p]
+            t_gain[k] = qm.pa[r, p] @ sens
+            t_gain[k, t] += qm.pb[r, p]
+        x = qm.a[r] @ x + qm.w[r]
+        sens = qm.a[r] @ sens
+        sens[:, t] += qm.b[r]
+        h_free[t] = x[HEAT]
+        h_gain[t] = sens[HEAT]
+    return DayLp(t_free, t_gain, h_free, h_gain, x, sens, qm.g_kw_k[t0:t0 + n], qm.supply_c, np.asarray(x0, float))
+
+
+def solve_day(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu_eur_per_kh: float | None,
+              end_weights: np.ndarray | None = None, end_min_j: float | None = None,
+              end_value_eur_per_j: float = 0.0):
+    """One building-day's LP (module doc). mu None: the band held hard (no slack). `end_min_j`: stored heat
+    (end_weights . x_end) at least this; `end_value_eur_per_j`: that stored heat credited at this price.
+    Returns (Q (n,) kW, K h outside the band per quarter (n,), end states (3,)) or None when infeasible."""
+    n, P = d.n, d.points
+    lo, hi = band_c
+    # heat limit: Q_t + g_t (Th_{t-1} + Th_t) / 2 <= g_t T_s, with Th_{-1} the start value
+    h_prev_free = np.r_[d.x0[HEAT], d.h_free[:-1]]
+    h_prev_gain = np.vstack([np.zeros((1, n)), d.h_gain[:-1]])
+    g = d.g_kw_k[:, None]
+    lim_a = np.eye(n) + 0.5 * g * (h_prev_gain + d.h_gain)
+    lim_b = d.g_kw_k * (d.supply_c - 0.5 * (h_prev_free + d.h_free))
+    rows = [d.t_gain, -d.t_gain, lim_a]
+    rhs = [hi - d.t_free, d.t_free - lo, lim_b]
+    if end_weights is not None and end_min_j is not None:
+        rows.append(-(end_weights @ d.e_gain)[None, :])
+        rhs.append(np.array([end_weights @ d.e_free - end_min_j]))
+    a = np.vstack(rows)
+    b = np.concatenate(rhs)
+    c_q = np.asarray(lam_eur_mwh, float) / 1000.0 * QUARTER_H
+    if end_value_eur_per_j and end_weights is not None:
+        c_q = c_q - end_value_eur_per_j * (end_weights @ d.e_gain)
+    m = n * P
+    if mu_eur_per_kh is None:
+        res = linprog(c_q, A_ub=a, b_ub=b, bounds=(0.0, None), method="highs", options={"presolve": False})
+        if res.status != 0:
+            return None
+        q, kh = res.x, np.zeros(n)
+    else:
+        e_cols = np.zeros((a.shape[0], m))
+        e_cols[:m, :] = -np.eye(m)
+        e_cols[m:2 * m, :] = -np.eye(m)
+        c = np.r_[c_q, np.full(m, mu_eur_per_kh * QUARTER_H / P)]
+        res = linprog(c, A_ub=np.hstack([a, e_cols]), b_ub=b, bounds=(0.0, None), method="highs",
+                      options={"presolve": False})
+        if res.status != 0:
+            return None
+        q = res.x[:n]
+        kh = res.x[n:].reshape(n, P).sum(axis=1) * QUARTER_H / P
+    return q, kh, d.e_free + d.e_gain @ q
+
+
+@dataclass
+class BoundResult:
+    """Per comfort price mu (EUR per K h; the strict one is the largest): the buildings' summed heat and
+    K h outside the band per quarter; the strict per-building schedule; solve statistics."""
+
+    mu_eur_per_kh: list[float]
+    heat_kw: dict[float, np.ndarray]           # (quarters,) sum over buildings
+    kh: dict[float, np.ndarray]                # (quarters,) K h outside the band summed over buildings
+    building_heat_kw: np.ndarray               # (quarters, buildings), strict
+    loss_kw: np.ndarray
+    lam_eur_mwh: np.ndarray
+    solve_s: float
+    solves: int = 0
+    end_relaxed: int = 0                        # building-days whose end condition had to be dropped
+    infeasible: int = 0                         # building-days without any solution (heat left at 0)
+    cap_violations: dict[float, int] = field(default_factory=dict)
+    midnight_states: np.ndarray | None = None   # (days + 1, 3, buildings) of the strict chain
+
+    def chp_kw(self, mu: float) -> np.ndarray:
+        """CHP thermal power of the bound at price mu: the buildings' heat plus the loss, kW."""
+        return self.heat_kw[mu] + self.loss_kw
+
+    @property
+    def strict(self) -> float:
+        return max(self.mu_eur_per_kh)
+
+    def _per_day(self, a: np.ndarray) -> np.ndarray:
+        return a[: a.size // QUARTERS_PER_DAY * QUARTERS_PER_DAY].reshape(-1, QUARTERS_PER_DAY).sum(axis=1)
+
+    def day_cost_eur(self, mu: float | None = None) -> np.ndarray:
+        mu = self.strict if mu is None else mu
+        return self._per_day(self.chp_kw(mu) / 1000.0 * self.lam_eur_mwh * QUARTER_H)
+
+    def day_kh(self, mu: float | None = None) -> np.ndarray:
+        return self._per_day(self.kh[self.strict if mu is None else mu])
+
+    def frontier(self, days: slice) -> list[tuple[float, float, float]]:
+        """(mu, K h, cost EUR) summed over the days `days`, at every comfort price."""
+        return [(mu, float(self.day_kh(mu)[days].sum()), float(self.day_cost_eur(mu)[days].sum()))
+                for mu in self.mu_eur_per_kh]
+
+    def matched_cost_eur(self, budget_kh: float, days: slice) -> float:
+        """A lower bound on the least cost over `days` with at most `budget_kh` K h outside the band:
+        max over the grid of cost(mu) + mu (K h(mu) - budget) (weak duality; exact at grid points)."""
+        return max(cost + mu * (kh - budget_kh) for mu, kh, cost in self.frontier(days))
+
+
+def solve_bound(bld, inputs, start_row: int, days: int, x0: np.ndarray, band_c: tuple[float, float],
+                lam_eur_mwh: np.ndarray, loss_kw: np.ndarray, p_max_kw: float, dt_s: float = 60.0,
+                supply_c: float = 70.0, mu_grid: tuple[float, ...] = MU_GRID_EUR_PER_KH,
+                strict_eur_per_kh: float = STRICT_EUR_PER_KH, radiant_frac: float = 0.0,
+                with_strict: bool = True, progress=None) -> BoundResult:
+    """The day-chained bound (module doc) of every building, strict and at every comfort price of `mu_grid`.
+
+    x0: (3, buildings) air, envelope and heating temperatures at the start. Each building-day starts where
+    the building's previous day ended (at the same comfort price) and credits its stored heat at the end at
+    the next day's mean heat price (the price it would be bought back at). lam_eur_mwh, loss_kw: (days x 96,)."""
+    t0 = time.perf_counter()
+    nb = bld.n
+    nq = days * QUARTERS_PER_DAY
+    strict = float(strict_eur_per_kh)
+    mus = sorted({float(m) for m in mu_grid if m < strict} | ({strict} if with_strict else set()))
+    heat = {m: np.zeros(nq) for m in mus}
+    kh = {m: np.zeros(nq) for m in mus}
+    per_b = np.zeros((nq, nb))
+    midnight = np.zeros((days + 1, 3, nb))
+    lam_all = np.asarray(lam_eur_mwh, float)
+    day_mean = lam_all.reshape(days, QUARTERS_PER_DAY).mean(axis=1)
+    end_value = np.r_[day_mean[1:], day_mean[-1:]] / 1000.0 / 3.6e6          # EUR per J of stored heat
+    infeasible = solves = 0
+    for i in range(nb):
+        qm = quarter_models(bld, i, inputs, start_row, nq, dt_s, supply_c, radiant_frac=radiant_frac)
+        wts = stored_heat_weights(bld, i)
+        for m in mus:
+            x = np.asarray(x0[:, i], float)
+            for d in range(days):
+                if m == strict:
+                    midnight[d, :, i] = x
+                sl = slice(d * QUARTERS_PER_DAY, (d + 1) * QUARTERS_PER_DAY)
+                dl = condense(qm, sl.start, QUARTERS_PER_DAY, x)
+                lam = lam_all[sl]
+                out = None
+                if m == strict:
+                    out = solve_day(dl, band_c, lam, None, wts, None, end_value[d])
+                    solves += 1
+                if out is None:
+                    out = solve_day(dl, band_c, lam, m, wts, None, end_value[d])
+                    solves += 1
+                if out is None:
+                    infeasible += 1
+                    x = dl.e_free.copy()
+                    continue
+                q, k, x = out
+                heat[m][sl] += q
+                kh[m][sl] += k
+                if m == strict:
+                    per_b[sl, i] = q
+            if m == strict:
+                midnight[days, :, i] = x
+        if progress is not None:
+            progress(i + 1)
+    res = BoundResult(mus, heat, kh, per_b, np.asarray(loss_kw, float), lam_all,
+                      time.perf_counter() - t0, solves, 0, infeasible, midnight_states=midnight)
+    res.cap_violations = {m: int(np.sum(res.chp_kw(m) > p_max_kw * (1 + 1e-6))) for m in mus}
+    return res
+
+
+def peak_bound_exact_kw(bld, inputs, row0: int, x0: np.ndarray, band_c: tuple[float, float], loss_kw: np.ndarray,
+                  p_max_kw: float, dt_s: float = 60.0, supply_c: float = 70.0, n_quarters: int = QUARTERS_PER_DAY,
+                  strict_eur_per_kh: float = STRICT_EUR_PER_KH, end_weights_min: tuple | None = None
+                  ) -> tuple[float, np.ndarray, np.ndarray]:
+    """The least largest 15-min CHP power of the n_quarters from row0, from the states x0 (3, buildings),
+    every building on its own model (module doc), exactly: one LP over all buildings (small plants; the
+    run's yardstick is the decomposed `peak_bound_kw`), min z + the strict price
+    x K h outside the band + a tiny energy price (no heat wasted under the peak), sum_b Q_b,t + L_t <= z
+    <= P_max. `end_weights_min`: (weights (3, buildings), minimum stored heat (buildings,) J) at the end.
+    Returns (peak kW, end states (3, buildings), building heat (quarters, buildings) kW); nan when infeasible."""
+    nb = bld.n
+    R = n_quarters
+    days = [condense(quarter_models(bld, i, inputs, row0, R, dt_s, supply_c), 0, R, x0[:, i]) for i in range(nb)]
+    P = days[0].points
+    m = R * P
+    lo, hi = band_c
+    nv = R + m
+    blocks, rhs = [], []
+    for i, d in enumerate(days):
+        h_prev_free = np.r_[d.x0[HEAT], d.h_free[:-1]]
+        h_prev_gain = np.vstack([np.zeros((1, R)), d.h_gain[:-1]])
+        lim_a = np.eye(R) + 0.5 * d.g_kw_k[:, None] * (h_prev_gain + d.h_gain)
+        rows = [np.hstack([d.t_gain, -np.eye(m)]), np.hstack([-d.t_gain, -np.eye(m)]),
+                np.hstack([lim_a, np.zeros((R, m))])]
+        r = [hi - d.t_free, d.t_free - lo, d.g_kw_k * (d.supply_c - 0.5 * (h_prev_free + d.h_free))]
+        if end_weights_min is not None:
+            w, e_min = end_weights_min[0][:, i], end_weights_min[1][i]
+            rows.append(np.hstack([-(w @ d.e_gain)[None, :], np.zeros((1, m))]))
+            r.append(np.array([w @ d.e_free - e_min]))
+        blocks.append(sp.csr_matrix(np.vstack(rows)))
+        rhs.append(np.concatenate(r))
+    n = nb * nv + 1
+    a_blk = sp.block_diag(blocks, format="csr")
+    a_blk = sp.hstack([a_blk, sp.csr_matrix((a_blk.shape[0], 1))], format="csr")
+    cols = (np.arange(nb)[:, None] * nv + np.arange(R)[None, :]).ravel()
+    rows = np.tile(np.arange(R), nb)
+    peak = sp.csr_matrix((np.r_[np.ones(nb * R), -np.ones(R)], (np.r_[rows, np.arange(R)], np.r_[cols, np.full(R, n - 1)])),
+                         shape=(R, n))
+    c = np.zeros(n)
+    for i in range(nb):
+        c[i * nv:i * nv + R] = 1e-4
+        c[i * nv + R:(i + 1) * nv] = strict_eur_per_kh * QUARTER_H / P
+    c[-1] = 1.0
+    bounds = np.zeros((n, 2))
+    bounds[:, 1] = np.inf
+    bounds[-1, 1] = p_max_kw
+    res = linprog(c, A_ub=sp.vstack([a_blk, peak], format="csr"),
+                  b_ub=np.concatenate(rhs + [-np.asarray(loss_kw[:R], float)]), bounds=bounds, method="highs")
+    if res.status != 0:
+        return math.nan, x0.copy(), np.full((R, nb), np.nan)
+    q = np.stack([res.x[i * nv:i * nv + R] for i in range(nb)], axis=1)
+    end = np.stack([d.e_free + d.e_gain @ q[:, i] for i, d in enumerate(days)], axis=1)
+    return float(res.x[-1]), end, q
+
+
+def _project_simplex(v: np.ndarray) -> np.ndarray:
+    """Euclidean projection onto {p >= 0, sum p = 1}."""
+    u = np.sort(v)[::-1]
+    css = np.cumsum(u) - 1.0
+    k = np.arange(1, v.size + 1)
+    rho = np.nonzero(u - css / k > 0)[0][-1]
+    return np.maximum(v - css[rho] / (rho + 1.0), 0.0)
+
+
+def peak_bound_kw(days_lp: list[DayLp], band_c: tuple[float, float], loss_kw: np.ndarray,
+                  end: list[tuple[np.ndarray, float] | None] | None = None, iterations: int = 6
+                  ) -> tuple[float, np.ndarray]:
+    """A lower bound on the day's least largest 15-min CHP power, decomposed per building (module doc).
+
+    By duality, for every weight vector pi over the quarters (pi >= 0, sum 1),
+    sum_b min_Q pi.Q_b + pi.L <= min max_t (sum_b Q_b,t + L_t); with pi uniform this is the day's least
+    energy spread flat. A few projected subgradient steps on pi raise it; the best value is returned with
+    the buildings' summed heat (quarters,) kW of the last step. `days_lp`: each building's DayLp of the
+    day (`condense`); `end`: per building (stored-heat weights, minimum J) or None; the band held hard
+    (a building-day that cannot hold it is solved at the strict comfort price)."""
+    n = days_lp[0].n
+    loss = np.asarray(loss_kw[:n], float)
+    pi = np.full(n, 1.0 / n)
+    best, best_heat = -math.inf, np.zeros(n)
+    for k in range(max(iterations, 1)):
+        lam = pi * 1000.0 / QUARTER_H                  # the EUR/MWh at which solve_day prices a kW at pi
+        heat = np.zeros(n)
+        for j, d in enumerate(days_lp):
+            w, e_min = (None, None) if end is None or end[j] is None else end[j]
+            out = solve_day(d, band_c, lam, None, w, e_min)
+            if out is None:
+                out = solve_day(d, band_c, lam, STRICT_EUR_PER_KH, w, e_min) or solve_day(d, band_c, lam, STRICT_EUR_PER_KH)
+            if out is not None:
+                heat += out[0]
+        value = float(pi @ (heat + loss))
+        if value > best:
+            best, best_heat = value, heat
+        s = heat + loss
+        spread = float(s.max() - s.min())
+        if spread <= 1e-9:
+            break
+        pi = _project_simplex(pi + (s - s.mean()) / (spread * n * (k + 1)))
+    return best, best_heat

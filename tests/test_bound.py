@@ -1,0 +1,111 @@
+"""The per-building perfect-foresight bound: exact on a tiny storage, never beaten by a building held in the band."""
+import datetime as dt
+import itertools
+
+import numpy as np
+
+from dhn.aggregator import bound as B
+from dhn.aggregator.costs import thermal_price_eur_mwh
+
+
+def _storage_day(n=3, t0=20.0, loss_k=0.4, gain_k_per_kw=0.2):
+    """A hand-made DayLp: an air node losing loss_k per quarter and warmed by gain_k_per_kw per kW held."""
+    tri = np.tril(np.ones((n, n))) * gain_k_per_kw
+    return B.DayLp(t_free=t0 - loss_k * np.arange(1, n + 1), t_gain=tri, h_free=np.zeros(n), h_gain=np.zeros((n, n)),
+                   e_free=np.zeros(3), e_gain=np.zeros((3, n)), g_kw_k=np.full(n, 1e3), supply_c=70.0,
+                   x0=np.array([t0, t0, t0]))
+
+
+def test_day_lp_equals_the_brute_force_optimum_of_a_tiny_storage():
+    d = _storage_day()
+    lam = np.array([80.0, 20.0, 50.0])
+    band = (19.5, 20.5)
+    q_lp, kh, _ = B.solve_day(d, band, lam, None)
+    grid = np.arange(0.0, 6.01, 0.5)   # the optimum's vertices lie on multiples of 0.5 kW here
+    best = np.inf
+    for q in itertools.product(grid, repeat=3):
+        t = d.t_free + d.t_gain @ np.array(q)
+        if np.all(t >= band[0] - 1e-9) and np.all(t <= band[1] + 1e-9):
+            best = min(best, float(lam @ np.array(q)) / 4000.0)
+    assert np.isclose(float(lam @ q_lp) / 4000.0, best, atol=1e-9)
+    assert np.allclose(kh, 0.0)
+    # all the heat is bought in the cheap second quarter, just enough to end the day at the band's bottom
+    assert np.isclose(q_lp[1], 3.5) and np.isclose((d.t_free + d.t_gain @ q_lp)[2], 19.5)
+
+
+def test_comfort_price_trades_kelvin_hours_for_cost():
+    d = _storage_day(loss_k=1.0)
+    lam = np.array([80.0, 80.0, 80.0])
+    strict = B.solve_day(d, (19.5, 20.5), lam, B.STRICT_EUR_PER_KH)
+    free = B.solve_day(d, (19.5, 20.5), lam, 0.0)
+    assert np.allclose(strict[1], 0.0, atol=1e-9) and strict[0].sum() > 0
+    assert np.allclose(free[0], 0.0) and free[1].sum() > 0.3     # nothing bought at no price on comfort
+
+
+def _plant(n_buildings=2, days=1):
+    from dhn.plant_sim.catalog import load_data_and_scenario
+    from dhn.plant_sim.plant import Plant
+    inputs, sc = load_data_and_scenario(None, None, n_buildings)
+    row = inputs.row_of(dt.date(2014, 1, 6))
+    return Plant(sc, inputs, row, seed=3), inputs, sc, row
+
+
+def test_a_building_held_in_the_band_never_beats_the_bound():
+    """Thermostats on [19.8, 20.2] keep the air inside [19.5, 20.5] (the network delays the heat); their heat, priced and with the stored
+    heat at the end credited like the bound's, costs at least the strict bound's."""
+    from dhn.agents.thermostat import Hysteresis
+    plant, inputs, sc, row = _plant()
+    th = Hysteresis(plant.air_c, 19.8, 20.2)
+    for _ in range(96 * 15):            # a day to warm up the network and the heating systems
+        plant.step(th.update(plant.air_c))
+    row += 96
+    lam = thermal_price_eur_mwh(inputs.price_eur_mwh[row:row + 96], sc.chp.gas_eur_mwh, sc.chp.eta, sc.chp.phi)
+    x0 = np.stack([plant.air_c, plant.envelope_c, plant.heating_c])
+    heat_kw = np.zeros((96, plant.b.n))
+    lo = hi = 20.0
+    for q in range(96):
+        for _ in range(15):
+            plant.step(th.update(plant.air_c))
+            heat_kw[q] += plant.building_heat_w / 1000.0 / 15
+            lo, hi = min(lo, plant.air_c.min()), max(hi, plant.air_c.max())
+    assert 19.5 <= lo and hi <= 20.5
+    x_end = np.stack([plant.air_c, plant.envelope_c, plant.heating_c])
+    value = float(lam.mean()) / 1000.0 / 3.6e6
+    for i in range(plant.b.n):
+        qm = B.quarter_models(plant.b, i, inputs, row, 96, plant.dt_s, sc.chp.supply_temp_c)
+        w = B.stored_heat_weights(plant.b, i)
+        q, kh, xb = B.solve_day(B.condense(qm, 0, 96, x0[:, i]), (19.5, 20.5), lam, None, w, None, value)
+        j_bound = float(lam @ q) / 4000.0 - value * float(w @ xb)
+        j_thermo = float(lam @ heat_kw[:, i]) / 4000.0 - value * float(w @ x_end[:, i])
+        assert j_bound <= j_thermo + 1e-6
+        assert j_thermo - j_bound < 0.5 * float(lam @ heat_kw[:, i]) / 4000.0   # and not absurdly below
+
+
+def test_model_follows_the_plant_under_a_constant_valve():
+    """The bound's quarter maps integrate a building as the plant does: fed the plant's own heat, they
+    reproduce its air temperature."""
+    plant, inputs, sc, row = _plant()
+    x = np.stack([plant.air_c, plant.envelope_c, plant.heating_c])
+    qm = [B.quarter_models(plant.b, i, inputs, row, 8, plant.dt_s, sc.chp.supply_temp_c) for i in range(plant.b.n)]
+    for q in range(8):
+        valves = np.array([q % 2 == 0, q % 3 == 0])
+        heat = np.zeros(plant.b.n)
+        for _ in range(15):
+            plant.step(valves)
+            heat += plant.building_heat_w / 1000.0 / 15
+        for i in range(plant.b.n):
+            x[:, i] = qm[i].a[q] @ x[:, i] + qm[i].b[q] * heat[i] + qm[i].w[q]
+    # heat varies within a quarter in the plant (high while the heating node is cold), constant in the
+    # model: up to a tenth of a kelvin after 8 quarters of switching valves
+    assert np.max(np.abs(x[0] - plant.air_c)) < 0.1
+
+
+def test_decomposed_peak_bound_is_below_the_exact_one():
+    plant, inputs, sc, row = _plant()
+    x0 = np.stack([plant.air_c, plant.envelope_c, plant.heating_c])
+    loss = np.full(96, 1.0)
+    exact, _, _ = B.peak_bound_exact_kw(plant.b, inputs, row, x0, (19.5, 20.5), loss, sc.chp.max_thermal_kw)
+    lps = [B.condense(B.quarter_models(plant.b, i, inputs, row, 96), 0, 96, x0[:, i]) for i in range(plant.b.n)]
+    low, _ = B.peak_bound_kw(lps, (19.5, 20.5), loss, iterations=8)
+    assert low <= exact + 1e-6
+    assert low >= 0.8 * exact
