@@ -17,18 +17,21 @@ temperature T_s, T_h taken as the mean of the quarter's two end values (linear i
 The CHP cap couples the buildings: sum_b Q_b,t + L_t <= P_max. It hardly binds (issue 15), so the
 LP is solved per building and the cap is checked afterwards (`BoundResult.cap_violations`).
 
-Pipe losses: the documented approximation is an additive loss L_t per quarter equal to what the
-network lost under the default controller in that quarter (the supply temperature is fixed at the
-CHP, so the loss hardly depends on the flow). The CHP power is sum_b Q_b,t + L_t; L_t adds the
-same cost to every variant and does not move the optimum.
+Pipe losses: the documented approximation is an additive loss L_t per quarter, the least loss any
+arm of the run measured in that quarter (launch.yardsticks.least_loss_kw; the supply temperature is
+fixed at the CHP, but a network that carries its heat in bursts lets its pipes cool in between and
+loses less than one that always flows). The CHP power is sum_b Q_b,t + L_t; L_t adds the same cost
+to every comfort price and does not move the optimum.
 
-Horizon: the whole run in one LP per building, starting from the plant's initial state and ending
-with at least the stored heat (C_a T_a + C_b T_b + C_h T_h) the building has at the end of the
-default run. Whole-run because a day-chained LP needs an end-of-day condition, and every choice
-is arbitrary: "at least the start energy" is infeasible when the weather cools, a free end takes
-heat out of storage that cannot be taken every day (issue 15's measurements). Over a whole run
-the only end condition is the run's last midnight, where ending like the default keeps the
-comparison with the arms energy-neutral.
+Horizon: one day per LP, chained: each building-day starts where the building's previous day ended
+and credits the heat stored at its end (C_a T_a + C_b T_b + C_h T_h) at the next day's mean heat
+price, the price it is bought back at. A whole-run LP per building (7,680 quarters, sparse) took
+30-170 s per building on this machine, far over the time budget; ending each day at the default's
+stored heat (issue 15's "energy-neutral" LP) keeps the bound's storage at the default's mid-band
+level and misses what running colder saves (the MPC beat it on an 8-building run); "at least the
+start energy" is infeasible when the weather cools, and a free end drains storage every day. The
+chained day LPs are feasible plans on the model, so the chain can only cost more than the whole-run
+optimum by what its midnight valuation gets wrong.
 
 Comfort: a slack e >= 0 per checked instant, lo - e <= T_air <= hi + e; its K h are
 e x 0.25 h / POINTS. The strict bound prices them at `STRICT_EUR_PER_KH` (the least comfort
@@ -38,8 +41,12 @@ for every price mu >= 0, sum_b min(cost_b + mu Kh_b) - mu B is below the least c
 so the solutions on a grid of mu give a valid lower envelope, exact at the grid's points
 (`matched_cost_eur`). The same grid is the cost-versus-comfort frontier.
 
-Peak shaving (`peak_bound_kw`): the day's least largest 15-min CHP power, one LP over all the
-buildings of that day (the peak couples them), chained from day to day.
+Peak shaving (`peak_bound_kw`): a lower bound on the day's least largest 15-min CHP power. The peak
+couples the buildings, so it is decomposed by duality over weights on the quarters (each building
+solves its own cost LP at those weights; uniform weights give the day's least energy spread flat),
+raised by a few subgradient steps. Each day starts from the default's midnight states and ends with
+at least the default's stored heat (launch.yardsticks.peak_bound_days). `peak_bound_exact_kw` is the
+coupled LP itself, for small plants and the tests.
 """
 from __future__ import annotations
 
