@@ -29,7 +29,6 @@ from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback
 from dhn.bus.session import close_all, env_default, is_put, open_node_session
 from dhn.bus.readings import Readings
 from dhn.bus.node_cli import add_run_args, setup_node
-from dhn.plant_sim.node import write_result
 
 log = logging.getLogger("dhn.aggregator")
 
@@ -429,7 +428,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     from dhn.aggregator.logic import AggregatorLogic
     from dhn.substation import SUBSTATION_MAX_FLOW_KG_S
-    from dhn.launch.simulate import make_controller
+    from dhn.aggregator.factory import make_controller
     loaded, code = setup_node(a, "aggregator")
     if loaded is None:
         return code
@@ -461,9 +460,9 @@ def main(argv: list[str] | None = None) -> int:
         result = node.run()
         if result is None:
             code = 130 if node.stop.is_set() else 1
-        else:
-            from dhn.records import AGGREGATOR_RESULT
-            write_result(a.result, result, AGGREGATOR_RESULT)
+        elif a.result is not None:
+            from dhn.records import AGGREGATOR_RESULT, write_record
+            write_record(a.result, result, AGGREGATOR_RESULT)
     finally:
         node.close()
         if journal is not None:

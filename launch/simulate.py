@@ -8,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from dhn.aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage, FqiPeak, RandomController
+from dhn.aggregator.controllers import QUARTERS_PER_DAY
 from dhn.aggregator.controllers import CONTROLLER_NAMES
 from dhn.aggregator.costs import thermal_price_eur_mwh
-from dhn.aggregator.peak import DEFAULT_PEAK_POLICY, PEAK_POLICIES, FqiPeakQuarter
+from dhn.aggregator.factory import make_controller  # noqa: F401 (dhn.launch.simulate.make_controller)
+from dhn.aggregator.peak import DEFAULT_PEAK_POLICY, PEAK_POLICIES
 from dhn.progress import Progress
 from dhn.launch.inprocess import ArmResult, run_arm
 from dhn.launch.summary import daily_rows, write_run
@@ -85,23 +86,6 @@ def prepare(cfg: RunConfig):
         raise InputError(f"--days: the data ({inputs.source}) holds only {inputs.days_available(cfg.start)} days "
                          f"from {cfg.start.isoformat()}")
     return inputs, scenario, start_row
-
-
-def make_controller(name: str, objective: str, scenario: Scenario, seed: int,
-                    peak_policy: str | None = DEFAULT_PEAK_POLICY):
-    """The controller `name` for `objective`; peak objective: `peak_policy` "daily" or "quarter" (None: the default)."""
-    p_max = scenario.chp.max_thermal_kw
-    peak_policy = peak_policy or DEFAULT_PEAK_POLICY
-    if name == "default":
-        return DefaultController()
-    if name == "random":
-        return RandomController(seed)
-    if name == "rule":
-        from dhn.aggregator.rule import RuleController
-        return RuleController(p_max, objective)
-    if objective == "peak":
-        return FqiPeakQuarter(p_max, seed) if peak_policy == "quarter" else FqiPeak(p_max, seed)
-    return FqiArbitrage(p_max, seed)
 
 
 def simulate_arm(name: str, cfg: RunConfig, scenario: Scenario, inputs, start_row: int,

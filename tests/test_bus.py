@@ -157,6 +157,24 @@ def test_agent_process_imports_stay_light():
                        "dhn.substation"}, project
 
 
+def test_bus_nodes_do_not_import_the_launcher_or_each_other():
+    """Layering: no bus node imports dhn.launch (anywhere in it, lazily neither), and no node imports another node's
+    module: what they share (run options, logging, the controller factory) lives in dhn.bus and dhn.aggregator."""
+    import ast
+    nodes = {"dhn.plant_sim.node": "plant_sim/node.py", "dhn.aggregator.node": "aggregator/node.py",
+             "dhn.agents.node": "agents/node.py", "dhn.aggregator.concentrator_node": "aggregator/concentrator_node.py"}
+    for mod, path in nodes.items():
+        imported = set()
+        for node in ast.walk(ast.parse((REPO / path).read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                imported.add(node.module)
+            elif isinstance(node, ast.Import):
+                imported.update(a.name for a in node.names)
+        assert imported, path
+        assert not {m for m in imported if m == "dhn.launch" or m.startswith("dhn.launch.")}, (path, imported)
+        assert not imported & (set(nodes) - {mod}), (path, imported & set(nodes))
+
+
 # ---------------------------------------------------------------------------------------------- live bus
 SUBSCRIBER = r'''
 import json, sys, threading, time
