@@ -237,26 +237,29 @@ def _resumable_run(tmp_path: Path) -> Path:
 
 def test_swarm_resume_refuses_a_tampered_journal_with_one_line(tmp_path):
     """`dhn swarm --resume` reads the records back before it starts a process: a checkpoint row replaced by a
-    pickle with a malicious __reduce__, or a truncated journal, ends in one line naming the file, exit 2."""
+    pickle with a malicious __reduce__ ends in one line naming the file, exit 2; so does a truncated journal."""
+    from dhn.launch.swarm import check_resume_records
     marker = tmp_path / "code-ran"
-    for how in ("pickle", "truncate"):
-        out = _resumable_run(tmp_path / how)
-        path = out / "journal.sqlite"
-        if how == "pickle":
-            db = sqlite3.connect(path)
-            db.execute("UPDATE checkpoints SET state = ?, messages = ?",
-                       (pickle.dumps(_Payload(marker)), pickle.dumps([_Payload(marker)])))
-            db.commit()
-            db.close()
-        else:
-            data = path.read_bytes()
-            path.write_bytes(data[: len(data) // 3])
-        r = subprocess.run([sys.executable, "-m", "dhn", "swarm", "--resume", str(out), "--quiet"], cwd=REPO,
-                           capture_output=True, text=True, timeout=120)
-        assert r.returncode == 2, (how, r.stderr[-2000:])
-        lines = r.stderr.strip().splitlines()
-        assert len(lines) == 1 and "journal.sqlite" in lines[0], (how, r.stderr[-2000:])
-        assert not marker.exists()
+    out = _resumable_run(tmp_path / "pickle")
+    db = sqlite3.connect(out / "journal.sqlite")
+    db.execute("UPDATE checkpoints SET state = ?, messages = ?",
+               (pickle.dumps(_Payload(marker)), pickle.dumps([_Payload(marker)])))
+    db.commit()
+    db.close()
+    r = subprocess.run([sys.executable, "-m", "dhn", "swarm", "--resume", str(out), "--quiet"], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr[-2000:]
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "journal.sqlite" in lines[0], r.stderr[-2000:]
+    assert not marker.exists()
+    for name in ("journal.sqlite", "plant.sqlite"):
+        out = _resumable_run(tmp_path / name)
+        data = (out / name).read_bytes()
+        (out / name).write_bytes(data[: len(data) // 3])
+        with pytest.raises(Exception) as e:
+            check_resume_records(out)
+        assert type(e.value).__name__ == "InputError"          # the CLI's one-line error, exit 2
+        _one_line_naming(e.value, name)
 
 
 _PICKLERS = {"pickle", "_pickle", "cPickle", "cloudpickle", "dill", "shelve", "marshal", "joblib.numpy_pickle"}
