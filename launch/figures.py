@@ -119,20 +119,60 @@ def clipped_scatter(ax, x, y, lims, **kw):
         ax.scatter(x[y > hi], np.full(np.sum(y > hi), hi), marker="^", **kw2)
 
 
+def run_band(run) -> tuple[float, float]:
+    """The run's comfort band (summary "band_c", `--band`), else the paper's 19.5-20.5 C."""
+    b = run.summary.get("band_c") if getattr(run, "summary", None) else None
+    return (float(b[0]), float(b[1])) if b else BAND
+
+
+def frontier(run) -> Figure | None:
+    """Cost against comfort over the share window: the bound's frontier (comfort price swept) and every arm
+    as a point (summary "bound"); the figure to look at first."""
+    b = run.summary.get("bound") or {}
+    fr, arms = b.get("frontier"), b.get("arms")
+    if not fr or not arms:
+        return None
+    w = run.summary.get("share_window_days") or [0, run.n_days]
+    n = max((run.buildings or 1) * (w[1] - w[0]), 1)
+    fig = new_figure((8.5, 5.5))
+    ax = fig.subplots()
+    pts = sorted((f["kh"] / n, f["cost_eur"]) for f in fr)
+    ax.plot([p[0] for p in pts], [p[1] for p in pts], "-o", color="k", lw=1.5, ms=4,
+            label="bound: least cost at that comfort (perfect foresight, each building's own model)")
+    for name, a in arms.items():
+        if name == "bound":
+            continue
+        share = a.get("share")
+        ax.scatter([a["kh_per_building_day"]], [a["cost_eur"]], s=70, color=arm_color(name), zorder=3,
+                   label=f"{arm_label(name)}" + (f": {100 * share:.0f} % of its bound's saving" if share is not None else ""))
+    rp = b.get("replay")
+    if rp:
+        ax.scatter([rp["kh"] / n], [rp["cost_eur"]], marker="x", s=70, color="k", zorder=3,
+                   label="bound's schedule replayed on the plant")
+    ax.set_xlabel(f"comfort: K·h outside {run_band(run)[0]:g}–{run_band(run)[1]:g} °C per building per day")
+    ax.set_ylabel(f"heat cost, days {w[0]}–{w[1]} [EUR]")
+    ax.set_title(f"Cost against comfort (days {w[0]}–{w[1]})\n{run.label}", fontsize=11)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    return fig
+
+
 def no_data(ax, text="no data") -> None:
     ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="0.5")
 
 
-def band(ax, lo=BAND[0], hi=BAND[1], label="comfort band 19.5–20.5 °C") -> None:
+def band(ax, lo=BAND[0], hi=BAND[1], label=None) -> None:
+    """The run's comfort band (lo, hi) C shaded on a temperature axis."""
+    label = f"comfort band {lo:g}–{hi:g} °C" if label is None else label
     ax.axhspan(lo, hi, color="#2ca02c", alpha=0.08, label=label)
     for v in (lo, hi):
         ax.axhline(v, color="#2ca02c", lw=0.8, ls=":")
 
 
-def band_lines(ax) -> None:
-    for v in BAND:
+def band_lines(ax, band_c=BAND) -> None:
+    for v in band_c:
         ax.axhline(v, color="#1f3fbf", lw=1.0, ls="--")
-    ax.text(1.0, BAND[1], " comfort band ", transform=ax.get_yaxis_transform(), ha="right", va="bottom",
+    ax.text(1.0, band_c[1], " comfort band ", transform=ax.get_yaxis_transform(), ha="right", va="bottom",
             fontsize=8, color="#1f3fbf")
 
 
@@ -159,7 +199,7 @@ def tracking(run, arm: str, max_days: int = 7) -> Figure:
         ax1.set_ylim(np.nanmin(air[:nq]) - 0.1, np.nanmax(air[:nq]) + 0.1)
     if mean_air is not None:
         ax1.plot(t_end, mean_air[:nq], color="k", lw=2.0, label="mean of buildings")
-    band(ax1)
+    band(ax1, *run_band(run))
     ax1.set_ylabel("indoor air temperature [°C]")
     ax1.legend(loc="upper right", fontsize=8, ncol=3)
     ax1.set_title(f"Tracking of the CHP setpoint — arm '{arm}'\n{run.label}", fontsize=11)
@@ -455,7 +495,7 @@ def peak_profile(run, day: int, arms: list[str], base: str = "default") -> Figur
     ax1.set_ylabel("15-min mean CHP power [kW]")
     ax1.set_title(f"Peak-shaving power profile of day {day} ({run.date_of(day)})\n{run.label}", fontsize=11)
     ax1.legend(fontsize=8, loc="lower right", ncol=2)
-    band(ax2)
+    band(ax2, *run_band(run))
     ax2.set_ylabel("mean indoor air [°C]")
     ax2.set_xlabel("time of day")
     ax2.legend(fontsize=7, loc="best", ncol=3)
@@ -467,7 +507,8 @@ def peak_profile(run, day: int, arms: list[str], base: str = "default") -> Figur
 
 
 # --------------------------------------------------------------------------- 6. policy maps
-def policy_map_peak(grid_air, grid_out, setpoints, visited_x, visited_u, label, p_max_kw=None) -> Figure:
+def policy_map_peak(grid_air, grid_out, setpoints, visited_x, visited_u, label, p_max_kw=None,
+                    band_c=BAND) -> Figure:
     """Greedy daily setpoint over (initial mean indoor temp, expected mean outdoor temp)."""
     fig = new_figure()
     ax = fig.add_subplot(1, 1, 1)
@@ -482,7 +523,7 @@ def policy_map_peak(grid_air, grid_out, setpoints, visited_x, visited_u, label, 
         ax.text(0.5, 0.5, f"greedy setpoint is {float(np.nanmax(setpoints)):.0f} kW over the whole grid",
                 transform=ax.transAxes, ha="center", va="center", fontsize=11,
                 bbox=dict(boxstyle="round", fc="white", ec="0.6", alpha=0.9))
-    band_lines(ax)
+    band_lines(ax, band_c)
     ax.set_xlabel("expected daily mean outdoor temperature [°C]")
     ax.set_ylabel("initial mean indoor air temperature [°C]")
     ax.set_title(f"Peak-shaving policy map (FQI fitted on the run's tuples)\n{label}", fontsize=11)
@@ -519,7 +560,7 @@ def policy_map_peak_quarter(quarters, grid_max, actions_map, day_max, day_setpoi
 
 
 def policy_map_arbitrage(quarters, grid_air, actions_map, lam_day, visited, fixed: dict, label,
-                         p_max_kw=None, day=None) -> Figure:
+                         p_max_kw=None, day=None, band_c=BAND) -> Figure:
     """Greedy action over (quarter-hour, mean air temperature), other features fixed."""
     fig = new_figure()
     gs = fig.add_gridspec(2, 2, height_ratios=[1, 3], width_ratios=[40, 1])
@@ -544,7 +585,7 @@ def policy_map_arbitrage(quarters, grid_air, actions_map, lam_day, visited, fixe
         ax.scatter(visited[:, 0] * Q_H + Q_H / 2, visited[:, 1], s=4, color="#1f3fbf", alpha=0.35,
                    label="visited states")
         ax.legend(loc="upper right", fontsize=8)
-    band_lines(ax)
+    band_lines(ax, band_c)
     ax.set_ylim(grid_air[0], grid_air[-1])
     ax.set_xlim(0, 24)
     ax.set_xticks(range(0, 25, 3))

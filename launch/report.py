@@ -121,6 +121,12 @@ class RunData:
         return 1100.0
 
     @property
+    def band(self) -> tuple[float, float]:
+        """The run's comfort band (summary "band_c", `--band`), else the paper's."""
+        b = self.summary.get("band_c")
+        return (float(b[0]), float(b[1])) if b else BAND
+
+    @property
     def label(self) -> str:
         b = self.buildings
         return (f"{self.controller}/{self.objective}, {self.n_days} day{'s' if self.n_days != 1 else ''} from "
@@ -186,7 +192,7 @@ class RunData:
             return None
         n = len(p) if n_quarters is None else min(n_quarters, len(p))
         sp, p, m = sp[:n], p[:n], m[:n]
-        ok = _tracked_in_band(sp, p, m)
+        ok = _tracked_in_band(sp, p, m, self.band)
         if not ok.any():
             return None
         return float(np.sqrt(np.mean((p[ok] - sp[ok]) ** 2)))
@@ -200,7 +206,7 @@ class RunData:
         pr = self.series(arm, "priority")
         if sp is None or p is None or m is None or pr is None:
             return None
-        ok = _tracked_in_band(sp, p, m) & np.isfinite(pr)
+        ok = _tracked_in_band(sp, p, m, self.band) & np.isfinite(pr)
         free = ok & (pr > 0.0) & (pr < MARKET_BOUND)
         out = {}
         for name, sel in (("market inside its range", free), ("market at a bound", ok & ~free)):
@@ -240,9 +246,9 @@ class RunData:
 
 
 # ---------------------------------------------------------------------------- loading
-def _tracked_in_band(sp, p, m):
+def _tracked_in_band(sp, p, m, band=BAND):
     """Quarters with a setpoint and a power reading whose mean air temperature is inside the band."""
-    return np.isfinite(sp) & np.isfinite(p) & (m >= BAND[0]) & (m <= BAND[1])
+    return np.isfinite(sp) & np.isfinite(p) & (m >= band[0]) & (m <= band[1])
 
 
 def load_run(run_dir: Path) -> RunData:
@@ -611,6 +617,8 @@ def render_report(run_dir: Path, day: int | None = None, out=None, err=None) -> 
             emit("peak_profile.png", lambda: F.peak_profile(run, snap, power_arms))
         else:
             skip("peak_profile.png: no power series")
+    if (run.summary.get("bound") or {}).get("frontier"):
+        emit("bound_frontier.png", lambda: F.frontier(run))
     if run.tuples is not None:
         names = [str(s) for s in run.tuples.get("feature_names", [])]
         if run.objective == "peak" and names[-1:] == ["running_max_kw"]:
@@ -620,11 +628,12 @@ def render_report(run_dir: Path, day: int | None = None, out=None, err=None) -> 
         elif run.objective == "peak":
             def _pm():
                 ga, go, sp, x, u = fit_peak_policy(run)
-                return F.policy_map_peak(ga, go, sp, x, u, run.label, run.p_max_kw)
+                return F.policy_map_peak(ga, go, sp, x, u, run.label, run.p_max_kw, band_c=run.band)
         else:
             def _pm():
                 qs, ga, amap, lam_day, vis, fixed = fit_arbitrage_policy(run, snap)
-                return F.policy_map_arbitrage(qs, ga, amap, lam_day, vis, fixed, run.label, run.p_max_kw, snap)
+                return F.policy_map_arbitrage(qs, ga, amap, lam_day, vis, fixed, run.label, run.p_max_kw, snap,
+                                              band_c=run.band)
         emit("policy_map.png", _pm)
     elif run.controller == "fqi":
         skip("policy_map.png: no tuples.npz")
