@@ -723,7 +723,7 @@ class ArrayForest:
         return self.offsets.size - 1
 
     @classmethod
-    def from_trees(cls, trees, n_features: int) -> "ArrayForest":
+    def from_trees(cls, trees, n_features: int) -> ArrayForest:
         """The arrays of sklearn decision trees (``estimators_`` of an ExtraTreesRegressor), single output."""
         parts = [t.tree_ for t in trees]
         if any(p.n_outputs != 1 for p in parts):
@@ -742,7 +742,7 @@ class ArrayForest:
                 "missing_left": self.missing_left.astype(np.uint8)}
 
     @classmethod
-    def from_state(cls, st: dict) -> "ArrayForest":
+    def from_state(cls, st: dict) -> ArrayForest:
         return cls(st["n_features"], st["offsets"], st["left"], st["right"], st["feature"], st["threshold"],
                    st["value"], st["missing_left"])
 
@@ -795,7 +795,7 @@ def _ensemble_from_state(st):
     raise ValueError(f"unknown ensemble type {kind!r}")
 
 
-def policy_state(model: "FittedQIteration") -> dict:
+def policy_state(model: FittedQIteration) -> dict:
     """A fitted FittedQIteration as plain values and arrays (its parameters, fitted attributes and ensembles)."""
     check_is_fitted(model, "estimator_")
     params = model.get_params(deep=False)
@@ -807,7 +807,7 @@ def policy_state(model: "FittedQIteration") -> dict:
             "measure_estimator": _ensemble_state(getattr(model, "measure_estimator_", None))}
 
 
-def policy_from_state(st: dict) -> "FittedQIteration":
+def policy_from_state(st: dict) -> FittedQIteration:
     """The FittedQIteration of `policy_state` (its ensembles as ArrayForest; ValueError if malformed)."""
     try:
         if st.get("policy_schema") != POLICY_SCHEMA:
@@ -834,13 +834,13 @@ def policy_from_state(st: dict) -> "FittedQIteration":
     return model
 
 
-def save_policy(path, model: "FittedQIteration") -> None:
+def save_policy(path, model: FittedQIteration) -> None:
     """Write a fitted policy as a record file (dhn.records: JSON document + the trees' arrays in npz)."""
     from dhn.records import write_record
     write_record(path, policy_state(model), POLICY_KIND)
 
 
-def load_policy(path) -> "FittedQIteration":
+def load_policy(path) -> FittedQIteration:
     """The policy of `save_policy`; dhn.records.RecordError naming the file if it is damaged or not a policy."""
     from dhn.records import RecordError, read_record
     st = read_record(path, POLICY_KIND)

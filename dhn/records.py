@@ -16,6 +16,7 @@ with the values of the tree as JSON values, except these tagged objects (a dict 
     {"$array": {"dtype": "<f8", "shape": [n, ...], "b64": "..."}}   a small array, raw bytes in base64
     {"$array": "a3"}                                               an array stored as member a3 of the npz
     {"$floats": <array>}                                          a long list of Python floats
+    {"$arrays": <array>}                                          a list of arrays of one dtype and shape (stacked)
     {"$bytes": "<base64>"}  {"$tuple": [...]}  {"$items": [[key, value], ...]}  (a dict with other keys)
     {"$float": "nan" | "inf" | "-inf"}                             non-finite floats (strict JSON)
     {"$rng": {"bit_generator": "PCG64", "state": {...}}}         a numpy Generator
@@ -28,6 +29,7 @@ In SQLite the document and the npz blob are two columns (an empty blob when ever
 from __future__ import annotations
 
 import base64
+import binascii
 import io
 import json
 import math
@@ -61,51 +63,96 @@ def _check_dtype(dt: np.dtype, where: str) -> np.dtype:
     return dt
 
 
+_SCALARS = frozenset((str, int, bool, type(None)))
+
+
 class _Packer:
     def __init__(self, inline_max: float):
         self.inline_max = inline_max
         self.arrays: dict[str, np.ndarray] = {}
 
-    def array(self, a: np.ndarray, where: str) -> dict:
-        _check_dtype(a.dtype, where)
+    def array(self, a: np.ndarray) -> dict:
+        _check_dtype(a.dtype, "array")
         if a.nbytes <= self.inline_max:
             a = np.ascontiguousarray(a)
             return {"$array": {"dtype": a.dtype.str, "shape": list(a.shape),
-                               "b64": base64.b64encode(a.tobytes()).decode("ascii")}}
+                               "b64": binascii.b2a_base64(a.tobytes(), newline=False).decode("ascii")}}
         name = f"a{len(self.arrays)}"
         self.arrays[name] = a
         return {"$array": name}
 
-    def enc(self, v, where: str):
-        if v is None or isinstance(v, (bool, str)):
+    def enc(self, v):
+        t = type(v)
+        if t is float:
+            return v if math.isfinite(v) else {"$float": "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")}
+        if t in _SCALARS:
             return v
-        if isinstance(v, np.bool_):
+        if t is dict:
+            if all(type(k) is str and k[:1] != "$" for k in v):
+                return {k: self.enc(x) for k, x in v.items()}
+            return {"$items": [[self.enc(k), self.enc(x)] for k, x in v.items()]}
+        if t is list:
+            n = len(v)
+            if n >= _MIN_FLOATS and all(type(x) is float for x in v):
+                return {"$floats": self.array(np.array(v, dtype=np.float64))}
+            if n >= 2 and all(type(x) is np.ndarray for x in v):
+                first = v[0]
+                if first.ndim >= 1 and all(x.dtype == first.dtype and x.shape == first.shape for x in v):
+                    return {"$arrays": self.array(np.stack(v))}      # one array for a list of equal ones
+            return [self.enc(x) for x in v]
+        if t is np.ndarray:
+            return self.array(v)
+        if isinstance(v, (bool, np.bool_)):
             return bool(v)
         if isinstance(v, (int, np.integer)):
             return int(v)
         if isinstance(v, (float, np.floating)):
-            f = float(v)
-            if math.isfinite(f):
-                return f
-            return {"$float": "nan" if math.isnan(f) else ("inf" if f > 0 else "-inf")}
+            return self.enc(float(v))
+        if isinstance(v, str):
+            return str(v)
         if isinstance(v, np.ndarray):
-            return self.array(v, where)
+            return self.array(np.asarray(v))
         if isinstance(v, (bytes, bytearray, memoryview)):
-            return {"$bytes": base64.b64encode(bytes(v)).decode("ascii")}
+            return {"$bytes": binascii.b2a_base64(bytes(v), newline=False).decode("ascii")}
         if isinstance(v, tuple):
-            return {"$tuple": [self.enc(x, f"{where}[{i}]") for i, x in enumerate(v)]}
-        if isinstance(v, list):
-            if len(v) >= _MIN_FLOATS and all(type(x) is float for x in v):
-                return {"$floats": self.array(np.array(v, dtype=np.float64), where)}
-            return [self.enc(x, f"{where}[{i}]") for i, x in enumerate(v)]
-        if isinstance(v, dict):
-            if all(isinstance(k, str) and not k.startswith("$") for k in v):
-                return {k: self.enc(x, f"{where}.{k}") for k, x in v.items()}
-            return {"$items": [[self.enc(k, f"{where} key"), self.enc(x, f"{where}[{k!r}]")] for k, x in v.items()]}
+            return {"$tuple": [self.enc(x) for x in v]}
+        if isinstance(v, (list, dict)):
+            return self.enc(list(v) if isinstance(v, list) else dict(v))
         if isinstance(v, np.random.Generator):
             st = v.bit_generator.state
-            return {"$rng": {"bit_generator": st["bit_generator"], "state": self.enc(st, f"{where}.state")}}
-        raise TypeError(f"{where}: a {type(v).__name__} is not a recordable value (give the object a to_state())")
+            return {"$rng": {"bit_generator": st["bit_generator"], "state": self.enc(st)}}
+        raise _Unrecordable(v)
+
+
+class _Unrecordable(TypeError):
+    def __init__(self, value):
+        super().__init__(type(value).__name__)
+        self.value = value
+
+
+def _path_of(tree, bad, where: str) -> str:
+    """Where in `tree` the object `bad` sits (for the error message)."""
+    if tree is bad:
+        return where
+    items = tree.items() if isinstance(tree, dict) else enumerate(tree) if isinstance(tree, (list, tuple)) else ()
+    for k, x in items:
+        found = _path_of(x, bad, f"{where}.{k}" if isinstance(tree, dict) else f"{where}[{k}]")
+        if found:
+            return found
+    return ""
+
+
+def _encode(tree, kind: str, inline_max: float) -> tuple[str, dict[str, np.ndarray]]:
+    p = _Packer(inline_max)
+    try:
+        data = p.enc(tree)
+    except _Unrecordable as e:
+        raise TypeError(f"{_path_of(tree, e.value, kind) or kind}: a {type(e.value).__name__} is not a recordable "
+                        "value (give the object a to_state())") from None
+    except RecordError as e:
+        raise RecordError(f"{kind}: {str(e).split(': ', 1)[-1]}") from None
+    doc = json.dumps({"schema": RECORD_SCHEMA, "kind": kind, "data": data}, allow_nan=False, separators=(",", ":"))
+    return doc, p.arrays
 
 
 class _Unpacker:
@@ -153,6 +200,11 @@ class _Unpacker:
             if not isinstance(a, np.ndarray) or a.dtype != np.float64 or a.ndim != 1:
                 self.fail("malformed float list")
             return a.tolist()
+        if tag == "$arrays":
+            a = self.dec(x)
+            if not isinstance(a, np.ndarray) or a.ndim < 1:
+                self.fail("malformed array list")
+            return [row.copy() for row in a]
         if tag == "$bytes" and isinstance(x, str):
             return base64.b64decode(x, validate=True)
         if tag == "$tuple" and isinstance(x, list):
@@ -178,13 +230,11 @@ class _Unpacker:
 
 def pack(tree, kind: str, inline_max: float = INLINE_MAX_BYTES) -> tuple[str, bytes]:
     """(JSON document, npz bytes; b"" when no array is larger than `inline_max`) of `tree`."""
-    p = _Packer(inline_max)
-    doc = json.dumps({"schema": RECORD_SCHEMA, "kind": kind, "data": p.enc(tree, kind)}, allow_nan=False,
-                     separators=(",", ":"))
-    if not p.arrays:
+    doc, arrays = _encode(tree, kind, inline_max)
+    if not arrays:
         return doc, b""
     buf = io.BytesIO()
-    np.savez(buf, **p.arrays)
+    np.savez(buf, **arrays)
     return doc, buf.getvalue()
 
 
@@ -221,13 +271,11 @@ def _decode(data, arrays, where: str):
 def write_record(path: Path | str, tree, kind: str) -> None:
     """Write `tree` to the record file `path` (atomically: a temporary file renamed over it)."""
     path = Path(path)
-    p = _Packer(INLINE_MAX_BYTES)
-    doc = json.dumps({"schema": RECORD_SCHEMA, "kind": kind, "data": p.enc(tree, kind)}, allow_nan=False,
-                     separators=(",", ":"))
+    doc, arrays = _encode(tree, kind, INLINE_MAX_BYTES)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "wb") as f:
-        np.savez(f, **{META: np.frombuffer(doc.encode("utf-8"), dtype=np.uint8)}, **p.arrays)
+        np.savez(f, **{META: np.frombuffer(doc.encode("utf-8"), dtype=np.uint8)}, **arrays)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)

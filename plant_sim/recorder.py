@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
 from dhn.clock import QUARTERS_PER_DAY
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
 
 SERIES = ("chp_kw", "setpoint_kw", "mean_air_c", "min_air_c", "max_air_c", "violation_kh", "pipe_loss_kwh",
           "heat_kwh", "priority")

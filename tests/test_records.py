@@ -41,7 +41,8 @@ def test_tree_round_trip_keeps_types_and_bits(tmp_path):
             "nan": float("nan"), "inf": -np.inf, "t": (1, "two", (3.0,)), "int_keys": {1: "a", 2: [1, 2]},
             "dollar": {"$array": 1}, "bytes": b"\x00\xff" * 10, "floats": [float(x) for x in g.random(40)],
             "small": np.arange(6, dtype=np.float32).reshape(2, 3), "big": g.normal(size=(300, 7)),
-            "names": np.array(["quarter_hour", "mean_air_c"]), "flags": np.array([True, False]), "rng": g}
+            "names": np.array(["quarter_hour", "mean_air_c"]), "flags": np.array([True, False]), "rng": g,
+            "rows": [np.array([20.5, 3.0]), np.array([19.9, -1.0])], "scalars": [np.array(1.5), np.array(2.5)]}
     nxt = np.random.Generator(np.random.PCG64())
     nxt.bit_generator.state = g.bit_generator.state
     expect = nxt.random(5)
@@ -54,6 +55,9 @@ def test_tree_round_trip_keeps_types_and_bits(tmp_path):
             assert back[k].dtype == tree[k].dtype and back[k].shape == tree[k].shape
             assert back[k].tobytes() == tree[k].tobytes() and back[k].flags.writeable
         assert np.array_equal(back["rng"].random(5), expect)      # the random stream continues
+        for k in ("rows", "scalars"):
+            assert isinstance(back[k], list) and all(type(r) is np.ndarray and r.flags.writeable for r in back[k])
+            assert [r.tobytes() for r in back[k]] == [r.tobytes() for r in tree[k]]
     assert pack({"x": np.zeros(4)}, "t")[1] == b""          # small arrays stay in the JSON document
     with pytest.raises(TypeError, match="t.obj: a object"):
         pack({"obj": object()}, "t")
@@ -164,8 +168,14 @@ def test_tampered_forest_arrays_are_refused(tmp_path):
 def test_plant_checkpoint_continues_bit_for_bit(tmp_path):
     from dhn.agents.thermostat import Hysteresis
     from dhn.plant_sim.catalog import load_data_and_scenario
-    from dhn.plant_sim.checkpoint import CheckpointError, PlantCheckpoints, object_state, plant_state
-    from dhn.plant_sim.checkpoint import load_object_state, load_plant_state
+    from dhn.plant_sim.checkpoint import (
+        CheckpointError,
+        PlantCheckpoints,
+        load_object_state,
+        load_plant_state,
+        object_state,
+        plant_state,
+    )
     from dhn.plant_sim.plant import Plant
     from dhn.plant_sim.recorder import QuarterRecorder
     inputs, scenario = load_data_and_scenario(None, None, 6)
@@ -217,8 +227,8 @@ def test_plant_checkpoint_continues_bit_for_bit(tmp_path):
 def _resumable_run(tmp_path: Path) -> Path:
     """A run folder as `dhn swarm` leaves it after a crash: run.json and a journal with one checkpoint."""
     from dhn.aggregator.journal import Journal, snapshot
-    from dhn.launch.swarm import SwarmOptions, journal_path, save_run
     from dhn.launch.simulate import RunConfig
+    from dhn.launch.swarm import SwarmOptions, journal_path, save_run
     from tests.test_persistence import _logic
     out = tmp_path / "run"
     cfg = RunConfig(controller="random", objective="arbitrage", days=1, start=dt.date(2014, 1, 1), out=out,
