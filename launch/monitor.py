@@ -121,7 +121,7 @@ def render(s: dict) -> str:
         f"  market           priority {_fmt(s['priority'], '.3f')}  bids {s.get('bids', '-')}  "
         f"missing {s.get('missing_bids', '-')}  flow target {_fmt(s.get('flow_target_kg_s'), '.2f')} kg/s",
         f"  price            {_fmt(s.get('price_eur_mwh'))} EUR/MWh (thermal {_fmt(s.get('lambda_eur_mwh'))})",
-        f"  comfort          {_fmt(s.get('violation_kh'), '.2f')} K h outside [19.5, 20.5] so far",
+        f"  comfort          {_fmt(s.get('violation_kh'), '.2f')} K h outside the comfort band so far",
     ]
     return "\n".join(lines)
 
