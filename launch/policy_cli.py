@@ -54,6 +54,8 @@ def fit_policy(t: dict[str, np.ndarray], strategy: str = "backward", seed: int =
 
 
 def cmd_policy_fit(a) -> int:
+    """Writes DIR/policy.npz (the fitted trees' arrays, a dhn.records file: docs/PROTOCOL.md, "Record formats";
+    aggregator.fqi.load_policy reads it back into a policy that predicts bit-identically) and DIR/policy.json."""
     t = load_tuples(a.tuples)
     model = fit_policy(t, a.strategy, a.seed)
     a.out.mkdir(parents=True, exist_ok=True)
