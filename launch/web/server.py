@@ -90,6 +90,7 @@ class Hub:
             if others and (v != last_version or now - last_sent > KEEPALIVE_S):
                 frame, seq2, ev2 = self.build(seq, ev)
                 frame["full"] = False
+                frame["sent_s"] = time.time()
                 data = self.sse(frame)
                 for c in others:
                     c.offer(data)
@@ -98,6 +99,7 @@ class Hub:
             if newcomers:
                 frame, seq2, ev2 = self.build(0, 0)
                 frame["full"] = True
+                frame["sent_s"] = time.time()
                 data = self.sse(frame)
                 for c in newcomers:
                     c.needs_full = False

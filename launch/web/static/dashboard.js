@@ -5,10 +5,13 @@
   const DAY_S = 86400;
   const COL = {x: 0, chp: 1, sp: 2, price: 3, lambda: 4, peak: 5, min: 6, mean: 7, max: 8, prio: 9};
   const $ = (id) => document.getElementById(id);
-  // what the page rendered, for tests and the benchmark: [step k, Date.now()] per live frame
+  // what the page rendered, for tests and the benchmark, per live frame: [step k, Date.now(), the server's send
+  // time and its arrival time of readings k (unix s), full frame, Date.now() when the frame arrived]
   const dhn = window.dhn = {renders: [], frames: 0, last: null, mode: null, ready: false, shown: {}, shownOrder: []};
   let info = null, rows = [], plots = {}, layout = null, circles = [], marks = [], objective = "arbitrage";
   let comfort = [19.5, 20.5];
+  const CHART_MS = 1000;
+  let lastChartMs = 0;
 
   function fmt(v, d) { return v === null || v === undefined ? "-" : Number(v).toFixed(d); }
   function setText(id, text, value) {
@@ -187,7 +190,7 @@
       await new Promise((res) => setTimeout(res, 1000));
     }
   }
-  function onFrame(f) {
+  function onFrame(f, recvMs) {
     if (f.full) rows = [];
     for (const r of f.rows) rows.push(r);
     if (rows.length) {
@@ -203,12 +206,13 @@
       $("malformed").dataset.value = String(tot);
     }
     if (f.events.length || f.full) addEvents(f.events, f.full);
-    drawCharts(rows);
+    // the charts (a day of history) at most once a second; the header and the map with every frame
+    if (f.full || Date.now() - lastChartMs >= CHART_MS) { drawCharts(rows); lastChartMs = Date.now(); }
     if (circles.length && f.buildings === circles.length) paintBuildings(f.air_c, f.valve, f.agent, f.watchdog, f.failover);
     else if (!circles.length && f.buildings && !dhn.layoutLoading) { dhn.layoutLoading = true; loadLayout(); }
     dhn.frames++;
     dhn.last = f;
-    dhn.renders.push([f.k, Date.now()]);
+    dhn.renders.push([f.k, Date.now(), f.sent_s, f.bus_wall_s, f.full, recvMs]);
     if (dhn.renders.length > 20000) dhn.renders.splice(0, 10000);
     // what the header showed for each simulated time (text and the value behind it), for checks
     if (f.sim_time && !(f.sim_time in dhn.shown)) {
@@ -223,7 +227,7 @@
   function live() {
     $("mode").textContent = "live";
     const es = new EventSource("/api/stream");
-    es.onmessage = (ev) => onFrame(JSON.parse(ev.data));
+    es.onmessage = (ev) => onFrame(JSON.parse(ev.data), Date.now());
     es.onerror = () => { $("mode").textContent = "reconnecting"; };
     es.onopen = () => { $("mode").textContent = "live"; };
     dhn.source = es;
