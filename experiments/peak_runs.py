@@ -81,8 +81,11 @@ def measures(run: Path, last: int = 30) -> dict:
     tail = slice(len(days) - last, len(days))
     red = 100 * (1 - pk[tail].mean() / pb[tail].mean())
     blocks = block_reductions(s)
-    learn = next((10 * (i + 1) for i, b in enumerate(blocks) if abs(b - red) <= 5.0), None)
+    learn = next((f"days {10 * i}-{10 * i + 9}" for i, b in enumerate(blocks) if abs(b - red) <= 5.0), None)
     bound = [r.get("bound_peak_kw") for r in days[tail]]
+    bf = run.parent / f"bound_s{s['seed']}.json"      # experiments/peak_bound_days.py, when it was run
+    if bf.is_file():
+        bound = json.loads(bf.read_text())["bound_peak_kw"][tail]
     share = None
     if all(b is not None for b in bound):
         share = (pb[tail].mean() - pk[tail].mean()) / (pb[tail].mean() - np.mean(bound))

@@ -1,0 +1,51 @@
+"""The peak bound (aggregator.bound.peak_bound_kw, via launch.yardsticks.peak_bound_days) of every day of a
+peak run, from the default controller's midnight states, written as JSON for `peak_runs.py summarize`.
+
+    nice -n 10 python experiments/peak_bound_days.py --seed 0 --days 80 --out runs/peak16/bound_s0.json
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=Path("/work/shared/data/belgium-2014"))
+    ap.add_argument("--start", type=dt.date.fromisoformat, default=dt.date(2014, 1, 1))
+    ap.add_argument("--days", type=int, default=80)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, required=True)
+    a = ap.parse_args()
+    from dhn.launch.inprocess import run_arm
+    from dhn.launch.simulate import RunConfig, make_plant, prepare
+    from dhn.launch.yardsticks import MidnightStates, peak_bound_days
+    cfg = RunConfig(controller="fqi", objective="peak", days=a.days, start=a.start, out=a.out.parent, seed=a.seed,
+                    data=a.data)
+    inputs, scenario, start_row = prepare(cfg)
+    plant = make_plant(cfg, scenario, inputs, start_row)
+    ctl = MidnightStates(plant)
+    t0 = time.monotonic()
+    base = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s)
+    t_default = time.monotonic() - t0
+    peaks, solve_s = peak_bound_days(make_plant(cfg, scenario, inputs, start_row), inputs, start_row, a.days,
+                                     np.stack(ctl.states), cfg.band_c, base)
+    default_peak = np.asarray(base.chp_kw, float).reshape(a.days, 96).max(axis=1)
+    doc = {"schema": 1, "seed": a.seed, "start": a.start.isoformat(), "days": a.days,
+           "bound_peak_kw": [float(p) for p in peaks], "default_peak_kw": [float(p) for p in default_peak],
+           "solve_s": solve_s, "default_s": t_default}
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(doc))
+    print(json.dumps({"out": str(a.out), "mean_bound_peak_kw": float(np.nanmean(peaks)),
+                      "mean_default_peak_kw": float(default_peak.mean()), "solve_s": round(solve_s, 1)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
