@@ -135,9 +135,10 @@ def arbitrage_shares(arms: dict, bound: B.BoundResult, lam: np.ndarray, days: in
     return out
 
 
-def days_to_learn(daily_share: np.ndarray, block: int = 10, tol: float = 0.05, final_days: int = 40) -> int | None:
-    """First day of the first `block`-day block whose share is within `tol` of the final `final_days`' share
-    (shares per day as (saving, bound saving) pairs summed per block); None when the run is too short."""
+def days_to_learn(daily_share, block: int = 10, tol: float = 0.05, final_days: int = 40) -> int | None:
+    """First day of the first `block`-day block whose share of the strict bound's saving is within `tol` of the
+    final `final_days`' share; `daily_share` = (saving per day, bound's saving per day). None when the run is
+    shorter than final_days + block days or no block gets there."""
     sav, bsav = daily_share
     n = len(sav)
     if n < final_days + block:
@@ -238,6 +239,10 @@ def run_yardsticks(cfg, scenario, inputs, start_row: int, arms: dict, controller
                     ms.append(m)
         table[name]["metric_M_mean"] = float(np.mean(ms)) if ms else None
     more["bound_share"] = {k: v["share"] for k, v in table.items() if k != "bound"}
+    base_d = _per_day(quarter_cost_eur(arms["default"].chp_kw, lam), days)
+    more["days_to_learn"] = {
+        name: days_to_learn((base_d - _per_day(quarter_cost_eur(a.chp_kw, lam), days), base_d - day_cost))
+        for name, a in arms.items() if name != "default"}
     more["bound"] = {
         "objective": "arbitrage", "solve_s": res.solve_s, "lp_solves": res.solves,
         "horizon": "day-chained from the plant's initial state; each day's end stored heat credited at the next "
