@@ -345,6 +345,35 @@ def _netns_available() -> str | None:
     return None
 
 
+def _kill_in_netns(ns: str) -> None:
+    """SIGKILL what is left in a network namespace this test created (all of it started by the test)."""
+    r = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True)
+    for pid in r.stdout.split():
+        try:
+            os.kill(int(pid), signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def _start_node(ns: str, args: list[str], env: dict, log: Path, tries: int = 3) -> subprocess.Popen:
+    """`ray start ARGS --block` in namespace `ns` until it reports its node up; tried again when its raylet
+    aborts at start-up (a fixed 15 s for its agents, too short on a loaded host: ray-project/ray#65983)."""
+    cmd = ["ip", "netns", "exec", ns, str(RAY), "start", *args, "--block"]
+    for _ in range(tries):
+        with open(log, "w") as f:
+            proc = subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 300
+        while proc.poll() is None and time.monotonic() < deadline:
+            if "block forever" in log.read_text():
+                return proc
+            time.sleep(0.5)
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(60)
+        _kill_in_netns(ns)
+    raise AssertionError(f"ray start {' '.join(args)} did not start in {tries} tries: {log.read_text()[-2000:]}")
+
+
 @pytest.mark.slow
 def test_two_node_cluster_in_network_namespaces(reference, tmp_path):
     """Ray head in one network namespace, a worker node in another (a veth pair 10.231.N.1 <-> .2 that only
@@ -372,14 +401,11 @@ def test_two_node_cluster_in_network_namespaces(reference, tmp_path):
             _ip("-n", ns, "route", "add", "default", "dev", dev)    # Ray finds its node address by a route
         logs = tmp_path / "logs"
         logs.mkdir()
-        procs.append(subprocess.Popen(
-            ["ip", "netns", "exec", ns_head, str(RAY), "start", "--head", "--node-ip-address", ip_head,
-             "--port", str(port), "--num-cpus", "1", "--include-dashboard", "false", "--disable-usage-stats",
-             "--block"], env=env, stdout=open(logs / "head.log", "w"), stderr=subprocess.STDOUT))
-        procs.append(subprocess.Popen(
-            ["ip", "netns", "exec", ns_work, str(RAY), "start", "--address", f"{ip_head}:{port}",
-             "--node-ip-address", ip_work, "--num-cpus", "1", "--disable-usage-stats", "--block"],
-            env=env, stdout=open(logs / "worker.log", "w"), stderr=subprocess.STDOUT))
+        procs.append(_start_node(ns_head, ["--head", "--node-ip-address", ip_head, "--port", str(port), "--num-cpus",
+                                           "1", "--include-dashboard", "false", "--disable-usage-stats"],
+                                 env, logs / "head.log"))
+        procs.append(_start_node(ns_work, ["--address", f"{ip_head}:{port}", "--node-ip-address", ip_work,
+                                           "--num-cpus", "1", "--disable-usage-stats"], env, logs / "worker.log"))
         wait = ("import ray,time,sys\nray.init(address=sys.argv[1],logging_level='WARNING')\n"
                 "t=time.monotonic()\nwhile sum(n['Alive'] for n in ray.nodes())<2 and time.monotonic()-t<240:\n"
                 " time.sleep(0.5)\nprint(sorted(n['NodeManagerAddress'] for n in ray.nodes() if n['Alive']))")
@@ -407,10 +433,5 @@ def test_two_node_cluster_in_network_namespaces(reference, tmp_path):
             except subprocess.TimeoutExpired:
                 p.kill()
         for ns in (ns_head, ns_work):
-            r = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True)
-            for pid in r.stdout.split():         # anything of ours still in the namespace
-                try:
-                    os.kill(int(pid), signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+            _kill_in_netns(ns)
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
