@@ -114,7 +114,7 @@ def test_decomposed_peak_bound_is_below_the_exact_one():
 def test_days_to_learn_and_the_share_window():
     from dhn.launch.yardsticks import days_to_learn, share_window
     bound_saving = np.full(80, 10.0)
-    saving = np.r_[np.full(20, 2.0), np.full(5, 5.0), np.full(55, 6.0)]
-    assert days_to_learn((saving, bound_saving)) == 30          # block 20-29 holds 5.5 of 6: 5 points off
+    saving = np.r_[np.full(20, 2.0), np.full(5, 4.0), np.full(55, 6.0)]
+    assert days_to_learn((saving, bound_saving)) == 30          # block 20-29: 50 % against the final 60 %
     assert days_to_learn((saving[:45], bound_saving[:45])) is None
     assert share_window(80) == slice(40, 80) and share_window(30) == slice(0, 30)
