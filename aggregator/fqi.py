@@ -111,6 +111,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from joblib import effective_n_jobs
+from numba import njit
 from sklearn import config_context
 from sklearn.base import BaseEstimator
 from sklearn.ensemble import ExtraTreesRegressor
@@ -750,26 +751,29 @@ class ArrayForest:
         Z32 = np.ascontiguousarray(Z, dtype=np.float32)
         if Z32.ndim != 2 or Z32.shape[1] != self.n_features:
             raise ValueError(f"forest of {self.n_features} features given an array of shape {Z32.shape}")
-        m, t = Z32.shape[0], self.n_trees
-        node = np.repeat(self.offsets[:-1], m)          # tree by tree, row by row
-        row = np.tile(np.arange(m), t)
-        active = np.flatnonzero(self._left[node] >= 0)
-        while active.size:
-            nd = node[active]
-            x = Z32[row[active], self._feature[nd]]
-            go_left = x <= self.threshold[nd]            # float32 against float64, compared in float64
-            nan = np.isnan(x)
-            if nan.any():
-                go_left = np.where(nan, self.missing_left[nd], go_left)
-            nxt = np.where(go_left, self._left[nd], self._right[nd])
-            node[active] = nxt
-            active = active[self._left[nxt] >= 0]
-        leaf_values = self.value[node].reshape(t, m)
-        out = np.zeros(m)
-        for v in leaf_values:                           # summed in tree order, as _mean_of_trees
-            out += v
-        out /= t
+        out = np.zeros(Z32.shape[0])
+        _descend(Z32, self.offsets, self._left, self._right, self._feature, self.threshold, self.missing_left,
+                 self.value, out)
+        out /= self.n_trees
         return out
+
+
+@njit(cache=True, nogil=True)
+def _descend(Z32, offsets, left, right, feature, threshold, missing_left, value, out):
+    """For each tree in order and each row, the value of the leaf the row reaches added to out[row]; a row goes
+    left when float64(its float32 feature) <= threshold (NaN: when missing_left), as sklearn's trees do."""
+    for t in range(offsets.size - 1):
+        root = offsets[t]
+        for i in range(Z32.shape[0]):
+            nd = root
+            while left[nd] >= 0:
+                x = Z32[i, feature[nd]]
+                if np.isnan(x):
+                    go_left = missing_left[nd]
+                else:
+                    go_left = np.float64(x) <= threshold[nd]
+                nd = left[nd] if go_left else right[nd]
+            out[i] += value[nd]
 
 
 def _ensemble_state(model):
