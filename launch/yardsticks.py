@@ -84,7 +84,7 @@ def arbitrage_bound(plant, inputs, start_row: int, days: int, band_c, lam: np.nd
 
 
 def peak_bound_days(plant, inputs, start_row: int, days: int, midnight: np.ndarray, band_c,
-                    default_arm, iterations: int = 6) -> tuple[np.ndarray, float]:
+                    default_arm, iterations: int = 3) -> tuple[np.ndarray, float]:
     """The peak bound of every day (aggregator.bound.peak_bound_kw) from the default's midnight states,
     each day ending with at least the default's stored heat; returns (kW per day, solve s)."""
     t0 = time.perf_counter()
@@ -193,8 +193,9 @@ def run_yardsticks(cfg, scenario, inputs, start_row: int, arms: dict, controller
         row.setdefault("bound_peak_kw", None)
         if rule is not None:
             sl = slice(d * QUARTERS_PER_DAY, (d + 1) * QUARTERS_PER_DAY)
-            row["rule_cost_eur"] = (float(np.sum(quarter_cost_eur(rule.chp_kw[sl], lam[sl])))
-                                    if cfg.objective == "arbitrage" else float(np.max(rule.chp_kw[sl])))
+            row["rule_cost_eur"] = float(np.sum(quarter_cost_eur(rule.chp_kw[sl], lam[sl])))
+            if cfg.objective == "peak":
+                row["rule_peak_kw"] = float(np.max(rule.chp_kw[sl]))
     if cfg.controller != "fqi":
         return more
     w = share_window(days)
