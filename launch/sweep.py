@@ -140,14 +140,21 @@ def cell_id(axes_readable: dict, argv: list[str]) -> str:
     return f"{head}_{digest}" if head else f"cell_{digest}"
 
 
-def _blame(spec: Spec, msg: str) -> str:
-    """Prefix a `dhn simulate` error with the spec key it comes from ([axes] first, then [sweep])."""
-    for opt in re.findall(r"--([a-z][a-z0-9-]*)", msg):
+def _blame(spec: Spec, msg: str, cell: Cell | None = None) -> str:
+    """Prefix a `dhn simulate` error with the spec key it comes from: the option it names, else the option
+    whose value (a file, say) it quotes; [axes] before [sweep]."""
+    opts = re.findall(r"--([a-z][a-z0-9-]*)", msg)
+    if cell is not None:
+        argv = list(cell.argv)
+        opts += [argv[i][2:] for i in range(len(argv) - 1)
+                 if argv[i].startswith("--") and not argv[i + 1].startswith("--")
+                 and (argv[i + 1] in msg or (argv[i + 1].startswith("/") and Path(argv[i + 1]).name in msg))]
+    for opt in opts:
         for section, table in (("axes", spec.axes), ("sweep", spec.fixed)):
             for k in table:
                 if _key(k) == opt:
                     return f"{spec.path}: [{section}] {k}: {msg}"
-    return f"{spec.path}: {msg}"
+    return f"{spec.path}: cell {cell.cell_id if cell else ''}: {msg}"
 
 
 def load_spec(path: Path) -> Spec:
@@ -229,7 +236,7 @@ def validate(spec: Spec) -> None:
         try:
             cfg = cell_config(c.argv, Path(os.devnull), parser)
         except _ParseError as e:
-            raise SpecError(_blame(spec, str(e))) from None
+            raise SpecError(_blame(spec, str(e), c)) from None
         key = tuple(w for i, w in enumerate(c.argv) if w != "--seed" and (i == 0 or c.argv[i - 1] != "--seed"))
         if key in checked:
             continue
@@ -237,7 +244,7 @@ def validate(spec: Spec) -> None:
         try:
             prepare(cfg)
         except (InputError, DataError, ScenarioError) as e:
-            raise SpecError(_blame(spec, str(e).splitlines()[0])) from None
+            raise SpecError(_blame(spec, str(e).splitlines()[0], c)) from None
 
 
 # ------------------------------------------------------------------ one cell (runs in a Ray worker)

@@ -304,6 +304,7 @@ def test_cell_failing_every_attempt_is_reported(ray_local, tmp_path, capsys):
     ('[sweep]\ndays = 1\n[axes]\nseed = [0]\n[extra]\nx = 1\n', "[extra]"),
     ('[sweep]\ndays = 1\nseed = 1\n[axes]\nseed = [0]\n', "[axes] seed"),
     ('[sweep]\ndays = 1\n[axes]\nstart = ["2014-01-06", "2014-13-01"]\n', "[axes] start"),
+    ('[sweep]\ndays = 1\n[axes]\nscenario = ["no-such-scenario.toml"]\n', "[axes] scenario"),
 ])
 def test_bad_spec_fails_before_any_cell(tmp_path, capsys, body, key):
     spec = tmp_path / "spec.toml"
