@@ -155,6 +155,11 @@ def _run_args(cfg) -> list[str]:
         a += ["--scenario", str(Path(cfg.scenario).resolve())]
     if cfg.objective == "peak" and getattr(cfg, "peak_policy", None):
         a += ["--peak-policy", cfg.peak_policy]
+    if getattr(cfg, "heating", None):
+        a += ["--heating", cfg.heating]
+    band = getattr(cfg, "band_c", None)
+    if band is not None and tuple(band) != (19.5, 20.5):
+        a += ["--band", f"{float(band[0])!r},{float(band[1])!r}"]
     return a
 
 
@@ -588,7 +593,7 @@ def load_run_file(run_dir: Path, progress: bool):
 
 def cmd_swarm(a) -> int:
     from dhn.launch.simulate import InputError, RunConfig
-    from dhn.launch.cli import _peak_policy
+    from dhn.launch.cli import _peak_policy, _run_physics
     if a.resume is not None:
         try:
             cfg, opt = load_run_file(a.resume, progress=not a.quiet)
@@ -606,7 +611,8 @@ def cmd_swarm(a) -> int:
         return 2
     cfg = RunConfig(controller=a.controller, objective=a.objective, days=a.days, start=a.start, out=a.out,
                     buildings=a.buildings, seed=a.seed, data=a.data, scenario=a.scenario, plant_dt_s=a.plant_dt,
-                    dispatch_dt_s=a.dispatch_dt, progress=not a.quiet, mpc=not a.no_mpc, **_peak_policy(a))
+                    dispatch_dt_s=a.dispatch_dt, progress=not a.quiet, mpc=not a.no_mpc, **_peak_policy(a),
+                    **_run_physics(a))
     opt = SwarmOptions(agents_per_process=a.agents_per_process, router=a.router, listen=a.listen,
                        realtime=a.realtime, prefix=a.prefix, apply=getattr(a, "apply", "award"),
                        valve_timing=getattr(a, "valve_timing", "deferred"),

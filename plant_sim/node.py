@@ -601,6 +601,8 @@ def main(argv: list[str] | None = None) -> int:
         return code
     inputs, scenario, start_row = loaded
     plant = Plant(scenario, inputs, start_row, seed=a.seed, dt_s=a.plant_dt)
+    if getattr(a, "band", None):
+        plant.band_c = tuple(a.band)      # the recorder's comfort figures and the join replies' band
     session, code = open_node_session("plant", a.connect)
     if session is None:
         return code

@@ -25,6 +25,14 @@ def parse_date(s: str) -> dt.date:
     return dt.date.fromisoformat(s)
 
 
+def parse_band(s: str) -> tuple[float, float]:
+    """--band LO,HI (C)."""
+    lo, hi = (float(v) for v in s.split(","))
+    if not lo < hi:
+        raise ValueError(f"--band: expected LO < HI, got {s!r}")
+    return lo, hi
+
+
 def add_run_args(ap: argparse.ArgumentParser) -> None:
     """Run options shared by the plant and aggregator nodes (defaults from DHN_* environment variables)."""
     ap.add_argument("--connect", default=env_default("ROUTER", DEFAULT_ENDPOINT), help="zenoh router endpoint")
@@ -39,6 +47,10 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--seed", type=int, default=env_default("SEED", 0, int))
     ap.add_argument("--data", type=Path, default=env_default("DATA", None, Path))
     ap.add_argument("--scenario", type=Path, default=env_default("SCENARIO", None, Path))
+    ap.add_argument("--heating", choices=("radiator", "floor"), default=env_default("HEATING", None),
+                    help="the buildings' heating system (default: the scenario's)")
+    ap.add_argument("--band", type=parse_band, default=env_default("BAND", None, parse_band), metavar="LO,HI",
+                    help="the run's comfort band in C (default 19.5,20.5; the plant hands it to the agents)")
     ap.add_argument("--plant-dt", type=float, default=env_default("PLANT_DT", 60.0, float))
     ap.add_argument("--dispatch-dt", type=float, default=env_default("DISPATCH_DT", 60.0, float))
     ap.add_argument("--result", type=Path, default=env_default("RESULT", None, Path),
@@ -56,7 +68,9 @@ def load_run(a):
     """(inputs, scenario, start_row) of the run options `a`, as dhn simulate loads them (the launcher validated
     them; ValueError if the data holds fewer than --days days from --start)."""
     from dhn.plant_sim.catalog import load_data_and_scenario
+    from dhn.plant_sim.scenario import with_heating_system
     inputs, scenario = load_data_and_scenario(a.data, a.scenario, a.buildings)
+    scenario = with_heating_system(scenario, getattr(a, "heating", None))
     start_row = inputs.row_of(a.start)
     if inputs.days_available(a.start) < a.days:
         raise ValueError(f"--days: the data holds only {inputs.days_available(a.start)} days from {a.start}")
