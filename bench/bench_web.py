@@ -3,11 +3,11 @@
     python bench/bench_web.py [--buildings 100] [--days 1] [--runs 3] [--browsers 10]
                               [--screenshot docs/figures/dashboard.png] [--out bench/results/web_100.json]
 
-Runs `dhn swarm` (random controller: a market clearing every step, one OS process per agent, credentials on,
-full speed) 2 x --runs times, alternating runs without viewers and runs with the dashboard attached and
---browsers pages open on it (each its own browser context of one headless Debian Chromium, driven by
-Playwright). Both arms carry the same passive bus observer of this script (the monitor's credentials), which
-stamps the wall time each readings message arrives. Prints and writes:
+Runs `dhn swarm --router` on a router of its own (random controller: a market clearing every step, one OS
+process per agent, full speed) 2 x --runs times, alternating runs without viewers and runs with the dashboard
+attached and --browsers pages open on it (each its own browser context of one headless Debian Chromium, driven by
+Playwright), attached before the swarm starts. Both arms carry the same passive bus observer of this script,
+which stamps the wall time each readings message arrives. Prints and writes:
 
 * the swarm's cycle time per run (the plant's readings-to-readings median and p99, summary.json), each arm's
   mean and the run-to-run spread (min..max of the runs without viewers);
@@ -33,6 +33,7 @@ import uuid
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
 CLK = os.sysconf("SC_CLK_TCK")
 
 
@@ -40,6 +41,17 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _wait_port(port: int, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=1):
+                return
+        except OSError:
+            time.sleep(0.2)
+    raise SystemExit(f"bench_web: nothing listens on 127.0.0.1:{port} after {timeout_s:.0f} s")
 
 
 def _cpu_s(pid: int) -> float | None:
@@ -107,34 +119,24 @@ def _percentile(xs: list[float], q: float) -> float | None:
     return xs[i]
 
 
+def _log(msg: str) -> None:
+    print(f"{time.strftime('%H:%M:%S')} bench_web: {msg}", file=sys.stderr, flush=True)
+
+
 def one_run(i: int, viewers: bool, a, tmp: Path, pw_browser, screenshot: Path | None) -> dict:
     import msgpack
-    prefix = f"bw{uuid.uuid4().hex[:8]}"
-    ep = f"tcp/127.0.0.1:{_free_port()}"
-    out = tmp / f"run{i}"
-    swarm = subprocess.Popen([sys.executable, "-m", "dhn", "swarm", "--listen", ep, "--prefix", prefix, "--quiet",
-                              "--timeout", "3600", "--buildings", str(a.buildings), "--days", str(a.days),
-                              "--controller", "random", "--no-mpc", "--out", str(out)], cwd=REPO,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    found: list[Path] = []
-    ready = threading.Event()
-    err_lines: list[str] = []
 
-    def read():
-        for line in swarm.stderr:
-            err_lines.append(line)
-            if "--zenoh-config" in line and not found:
-                found.append(Path(line.rsplit("--zenoh-config", 1)[1].strip()))
-                ready.set()
-        ready.set()
-    threading.Thread(target=read, daemon=True).start()
-    ready.wait(300)
-    if not found:
-        raise SystemExit("bench_web: the swarm did not start:\n" + "".join(err_lines)[-3000:])
-    mon_cfg = found[0]
-    sys.path.insert(0, str(REPO))
     from dhn.launch.monitor import open_session
-    os.environ["DHN_ZENOH_CONFIG"] = str(mon_cfg)
+    _log(f"run {i}: swarm of {a.buildings}, {f'{a.browsers} browsers' if viewers else 'no viewers'}")
+    prefix = f"bw{uuid.uuid4().hex[:8]}"
+    port_r = _free_port()
+    ep = f"tcp/127.0.0.1:{port_r}"
+    out = tmp / f"run{i}"
+    # a router of this script's (as bench_swarm.py), so that the dashboard and its pages are attached before
+    # the swarm's first step; no credentials (the same in both arms)
+    router = subprocess.Popen([sys.executable, "-m", "dhn.launch.router", "--listen", ep, "--run-id", prefix], cwd=REPO,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _wait_port(port_r, 60)
     session = open_session(ep, timeout_s=30)
     arrivals: dict[int, float] = {}
     newest = [-1]
@@ -151,24 +153,29 @@ def one_run(i: int, viewers: bool, a, tmp: Path, pw_browser, screenshot: Path | 
     if viewers:
         port = _free_port()
         web = subprocess.Popen([sys.executable, "-m", "dhn", "monitor", "--connect", ep, "--prefix", prefix,
-                                "--zenoh-config", str(mon_cfg), "--web", f"127.0.0.1:{port}"], cwd=REPO,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            try:
-                with socket.create_connection(("127.0.0.1", port), timeout=1):
-                    break
-            except OSError:
-                time.sleep(0.2)
+                                "--web", f"127.0.0.1:{port}"], cwd=REPO, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+        _wait_port(port, 120)
+        _log(f"run {i}: dashboard up, opening {a.browsers} pages")
         for _ in range(a.browsers):
             ctx = pw_browser.new_context(viewport={"width": 1300, "height": 1100})
             pg = ctx.new_page()
-            pg.goto(f"http://127.0.0.1:{port}/")
+            pg.goto(f"http://127.0.0.1:{port}/", wait_until="commit")
             contexts.append(ctx)
             pages.append(pg)
+        for pg in pages:
+            pg.wait_for_function("window.dhn && window.dhn.source && window.dhn.source.readyState === 1",
+                                 timeout=600_000)
         web_cpu = CpuMeter(lambda: [web.pid])
         chrome_cpu = CpuMeter(_chromium_pids)
+    swarm = subprocess.Popen([sys.executable, "-m", "dhn", "swarm", "--router", ep, "--prefix", prefix, "--quiet",
+                              "--timeout", "3600", "--buildings", str(a.buildings), "--days", str(a.days),
+                              "--controller", "random", "--no-mpc", "--out", str(out)], cwd=REPO,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    err_lines: list[str] = []
+    threading.Thread(target=lambda: err_lines.extend(swarm.stderr), daemon=True).start()
     # the measured window: the first to the last readings (the swarm's run on the simulated clock)
+    _log(f"run {i}: waiting for the swarm")
     t_first = c_web0 = c_chrome0 = t_last = c_web1 = c_chrome1 = None
     shot_taken = False
     n_steps = a.days * 1440
@@ -183,8 +190,10 @@ def one_run(i: int, viewers: bool, a, tmp: Path, pw_browser, screenshot: Path | 
             if screenshot is not None and not shot_taken and newest[0] >= 0.6 * n_steps:
                 pages[0].screenshot(path=str(screenshot), full_page=True)
                 shot_taken = True
+                _log(f"run {i}: screenshot {screenshot} at step {newest[0]}")
     if swarm.returncode != 0:
         raise SystemExit(f"bench_web: the swarm exited with {swarm.returncode}:\n" + "".join(err_lines)[-3000:])
+    _log(f"run {i}: swarm done")
     s = json.loads((out / "summary.json").read_text())
     sw = s["swarm"]
     row = {"run": i, "viewers": a.browsers if viewers else 0, "cycle_ms_median": sw["cycle_ms"]["median"],
@@ -218,7 +227,8 @@ def one_run(i: int, viewers: bool, a, tmp: Path, pw_browser, screenshot: Path | 
         web.wait(30)
     sub.undeclare()
     session.close()
-    os.environ.pop("DHN_ZENOH_CONFIG", None)
+    router.terminate()
+    router.wait(30)
     shutil.rmtree(out, ignore_errors=True)
     return row
 

@@ -309,6 +309,7 @@ def test_web_address_defaults_to_loopback():
             parse_web_address(bad)
 
 
+@pytest.mark.slow
 def test_web_binds_what_it_is_told_and_rejects_bad_input(tmp_path):
     import datetime as dt
 
