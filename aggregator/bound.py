@@ -70,8 +70,10 @@ POINTS = 2
 """Instants per quarter-hour where the air is held in the band (mid-quarter and its end)."""
 STRICT_EUR_PER_KH = 5000.0
 """Price of a kelvin-hour outside the band in the strict bound: far above any heat price saving."""
-MU_GRID_EUR_PER_KH = (0.5, 2.0, 8.0, 32.0)
-"""Comfort prices of the frontier (EUR per K h outside the band); with the strict one on top."""
+MU_GRID_EUR_PER_KH = (0.01, 0.03, 0.1, 0.3)
+"""Comfort prices of the frontier (EUR per K h outside the band); with the strict one on top. A kelvin-hour
+is worth little to the bound (issue 15: 0.1 K more band on each side, 240 K h a day over 100 buildings,
+saves about 5.8 EUR, 0.02 EUR per K h); on a 7-day 100-building run 0.5 EUR/K h already bought only 5 K h."""
 AIR, ENV, HEAT = 0, 1, 2
 
 
