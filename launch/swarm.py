@@ -503,10 +503,11 @@ def swarm(cfg, opt: SwarmOptions, resume: bool = False) -> dict:
     s = plant_rec["series"]
     arms = {}
     yard = [n for n in names if n != main_name]
+    ctls = {}
     if yard:
         bar = Progress(nq * len(yard), f"yardsticks {'+'.join(yard)} (in-process)", enabled=cfg.progress)
         for i, name in enumerate(yard):
-            arms[name], _ = simulate_arm(name, cfg, scenario, inputs, start_row, bar, i * nq)
+            arms[name], ctls[name] = simulate_arm(name, cfg, scenario, inputs, start_row, bar, i * nq)
         bar.close()
     arms[main_name] = ArmResult(
         name=ctl_name, chp_kw=s["chp_kw"], setpoint_kw=s["setpoint_kw"], mean_air_c=s["mean_air_c"],
@@ -521,7 +522,10 @@ def swarm(cfg, opt: SwarmOptions, resume: bool = False) -> dict:
     lam = thermal_price_eur_mwh(inputs.price_eur_mwh[sl], scenario.chp.gas_eur_mwh, scenario.chp.eta, scenario.chp.phi)
     daily = daily_rows(main, cfg.start, cfg.days, lam, np.asarray(inputs.outdoor_c[sl]),
                        baseline=arms["default"] if cfg.controller == "fqi" else None,
-                       mpc=arms.get("mpc"), p_max_kw=scenario.chp.max_thermal_kw)
+                       mpc=arms.get("mpc"), p_max_kw=scenario.chp.max_thermal_kw, band_c=cfg.band_c)
+    from dhn.launch.simulate import make_plant
+    from dhn.launch.yardsticks import run_yardsticks
+    more = run_yardsticks(cfg, scenario, inputs, start_row, arms, ctls, daily, lam, make_plant)
     cyc = np.asarray(plant_rec["cycle_s"]) * 1000.0
     swarm_info = dict(info)
     swarm_info["journal"] = journal_summary(journal_path(cfg.out))
@@ -541,7 +545,7 @@ def swarm(cfg, opt: SwarmOptions, resume: bool = False) -> dict:
         else None,
     })
     summary = run_summary(cfg, "swarm", scenario, inputs, names, arms, daily, time.monotonic() - t0,
-                          agent_processes=info["agent_processes"], swarm=swarm_info)
+                          agent_processes=info["agent_processes"], swarm=swarm_info, **more)
     extra = {"price_eur_mwh": np.asarray(inputs.price_eur_mwh[sl]), "lambda_eur_mwh": lam,
              "outdoor_c": np.asarray(inputs.outdoor_c[sl])}
     write_run(cfg.out, summary, arms, main.tuples if cfg.controller == "fqi" else None, extra)
