@@ -84,6 +84,8 @@ def hydraulics(pipe_from, pipe_to, length, diam, area, rough, vmax, bnode, bflow
 #   fa, fb      (npipe,)  the pipe's frame: T = fa + fb * ps, C
 #   msum, ssum  (npipe,)  sum of pm and of pm * ps over the pipe's parcels (for the heat loss)
 #   over        (npipe,)  pushes that found the buffer full (merged into the newest parcel); 0 by design
+# A step's push and pop of a pipe are written out in plant_step's loops rather than called: numba counts
+# the references of every array handed to a helper, which made per-pipe helper calls ~10x slower.
 
 
 @njit(cache=True, inline="always")
