@@ -491,7 +491,6 @@ def run_cells(spec: Spec, out: Path, max_attempts: int = DEFAULT_MAX_ATTEMPTS, p
         submit(c)
     bar = Progress(len(todo), f"sweep {len(todo)} cells", enabled=progress and bool(todo))
     done, failed = 0, {}
-    bar.update(0)
     try:
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=5.0)
