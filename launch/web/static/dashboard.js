@@ -135,6 +135,9 @@
   function paintBuildings(air, valve, agent, watchdog, failover) {
     for (let i = 0; i < circles.length; i++) {
       const c = circles[i], t = air ? air[i] : null;
+      const key = `${t}|${valve ? valve[i] : ""}|${agent ? agent[i] : ""}|${watchdog ? watchdog[i] : ""}|${failover ? failover[i] : ""}`;
+      if (c.dhnKey === key) continue;       // unchanged: no DOM work
+      c.dhnKey = key;
       c.setAttribute("fill", airColour(t));
       const v = valve ? valve[i] : "-";
       const cls = ["bld", v === "1" ? "open" : v === "0" ? "closed" : "unknown"];
@@ -190,9 +193,26 @@
       await new Promise((res) => setTimeout(res, 1000));
     }
   }
+  // frames are taken in as they arrive (rows and events appended: cheap), and drawn once per batch: a page whose
+  // main thread falls behind (a loaded machine) skips to the newest frame instead of queueing them up
+  let pending = [], scheduled = false;
   function onFrame(f, recvMs) {
-    if (f.full) rows = [];
-    for (const r of f.rows) rows.push(r);
+    f.recvMs = recvMs;
+    pending.push(f);
+    if (!scheduled) { scheduled = true; setTimeout(drawPending, 0); }
+  }
+  function drawPending() {
+    scheduled = false;
+    const batch = pending;
+    pending = [];
+    if (!batch.length) return;
+    let full = false, evs = [];
+    for (const f of batch) {
+      if (f.full) { rows = []; evs = []; full = true; }
+      for (const r of f.rows) rows.push(r);
+      for (const e of f.events) evs.push(e);
+    }
+    const f = batch[batch.length - 1];
     if (rows.length) {
       const x0 = rows[rows.length - 1][COL.x] - DAY_S;
       let j = 0;
@@ -205,14 +225,13 @@
       $("malformed").textContent = tot ? `(${tot} malformed message${tot > 1 ? "s" : ""} dropped)` : "";
       $("malformed").dataset.value = String(tot);
     }
-    if (f.events.length || f.full) addEvents(f.events, f.full);
+    if (evs.length || full) addEvents(evs, full);
     // the charts (a day of history) at most once a second; the header and the map with every frame
-    if (f.full || Date.now() - lastChartMs >= CHART_MS) { drawCharts(rows); lastChartMs = Date.now(); }
+    if (full || Date.now() - lastChartMs >= CHART_MS) { drawCharts(rows); lastChartMs = Date.now(); }
     if (circles.length && f.buildings === circles.length) paintBuildings(f.air_c, f.valve, f.agent, f.watchdog, f.failover);
-    else if (!circles.length && f.buildings && !dhn.layoutLoading) { dhn.layoutLoading = true; loadLayout(); }
-    dhn.frames++;
+    dhn.frames += batch.length;
     dhn.last = f;
-    dhn.renders.push([f.k, Date.now(), f.sent_s, f.bus_wall_s, f.full, recvMs]);
+    dhn.renders.push([f.k, Date.now(), f.sent_s, f.bus_wall_s, f.full, f.recvMs]);
     if (dhn.renders.length > 20000) dhn.renders.splice(0, 10000);
     // what the header showed for each simulated time (text and the value behind it), for checks
     if (f.sim_time && !(f.sim_time in dhn.shown)) {
