@@ -1038,7 +1038,7 @@ def test_swarm_under_malformed_traffic_completes_equal_to_simulate_and_counts_it
         mal = summary["swarm"]["malformed"]
         assert mal["plant"] == dict(expect["plant"]), (mal["plant"], dict(expect["plant"]))
         assert mal["aggregator"] == dict(expect["aggregator"]), (mal["aggregator"], dict(expect["aggregator"]))
-        agents_log = (Path(logs) / "dhn.agents.log").read_text()
+        agents_log = (Path(logs) / "agents.log").read_text()
         per_agent = [ast.literal_eval(x) for x in re.findall(r"dropped malformed messages (\{[^}]*\})", agents_log)]
         assert per_agent == [dict(expect["agents"])] * (N // 2), (per_agent, dict(expect["agents"]))
         assert "handler error" not in agents_log
