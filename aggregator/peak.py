@@ -24,7 +24,9 @@ from dhn.aggregator.state import ARBITRAGE_FEATURES
 PEAK_POLICIES = ("daily", "quarter")
 """`--peak-policy`: the paper's one power level per day (controllers.FqiPeak), or one per quarter-hour."""
 DEFAULT_PEAK_POLICY = "quarter"
-"""The better-measured form (README, "Peak shaving every quarter-hour")."""
+"""The better-measured form on the one seed both were run on (experiments/peak_runs.py, 80 days from 2014-01-01,
+seed 0, last 30 days): daily peak 12.7 % below the default controller's against 11.8 % for "daily" (comfort
+11.0 against 8.5 K h/day, the default 63.4); a gap within the daily form's spread over seeds (11.8-16.9 %)."""
 
 RUNNING_MAX_FEATURE = "running_max_kw"
 PEAK_QUARTER_TAU0 = 0.5

@@ -1,0 +1,52 @@
+"""A short probe of the quarter-hour peak learner with other settings, against the default arm of a finished
+peak_runs.py run folder (same seed, same days from the same start: the default is deterministic).
+
+    nice -n 10 python experiments/peak_probe.py --days 30 --headroom-weight 0.1 --base runs/peak16/quarter_s0
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=Path("/work/shared/data/belgium-2014"))
+    ap.add_argument("--start", type=dt.date.fromisoformat, default=dt.date(2014, 1, 1))
+    ap.add_argument("--days", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--headroom-weight", type=float, default=None)
+    ap.add_argument("--tau0", type=float, default=None)
+    ap.add_argument("--base", type=Path, required=True, help="a run folder whose default arm covers these days")
+    a = ap.parse_args()
+    from dhn.aggregator.peak import FqiPeakQuarter
+    from dhn.launch.inprocess import run_arm
+    from dhn.launch.simulate import RunConfig, make_plant, prepare
+    from dhn.progress import Progress
+    cfg = RunConfig(controller="fqi", objective="peak", days=a.days, start=a.start, out=a.base, seed=a.seed,
+                    data=a.data)
+    inputs, scenario, start_row = prepare(cfg)
+    kw = {k: v for k, v in (("headroom_weight", a.headroom_weight), ("tau0", a.tau0)) if v is not None}
+    ctl = FqiPeakQuarter(scenario.chp.max_thermal_kw, a.seed, **kw)
+    bar = Progress(a.days * 96, "probe", enabled=True)
+    arm = run_arm(make_plant(cfg, scenario, inputs, start_row), ctl, a.days, cfg.dispatch_dt_s, bar)
+    bar.close()
+    z = np.load(a.base / "timeseries.npz")
+    pb = z["default__chp_kw"][:a.days * 96].reshape(a.days, 96).max(1)
+    cb = z["default__violation_kh"][:a.days * 96].reshape(a.days, 96).sum(1)
+    pk = np.asarray(arm.chp_kw).reshape(a.days, 96).max(1)
+    ck = np.asarray(arm.violation_kh).reshape(a.days, 96).sum(1)
+    blocks = [round(100 * (1 - pk[i:i + 10].mean() / pb[i:i + 10].mean()), 1) for i in range(0, a.days, 10)]
+    print(json.dumps({"settings": kw, "days": a.days, "blocks_pct": blocks,
+                      "comfort_kh_day_last10": float(ck[-10:].mean()), "default_comfort_kh_day_last10": float(cb[-10:].mean()),
+                      "end_of_day_air_c_last10": float(np.asarray(arm.mean_air_c).reshape(a.days, 96)[-10:, -1].mean())}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
