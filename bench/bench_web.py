@@ -187,10 +187,13 @@ def one_run(i: int, viewers: bool, a, tmp: Path, pw_browser, screenshot: Path | 
                 t_first, c_web0, c_chrome0 = time.monotonic(), cw, cc
             if 0 <= newest[0] < n_steps:
                 t_last, c_web1, c_chrome1 = time.monotonic(), cw, cc
-            if screenshot is not None and not shot_taken and newest[0] >= 0.6 * n_steps:
-                pages[0].screenshot(path=str(screenshot), full_page=True)
+            if screenshot is not None and not shot_taken and newest[0] >= 0.5 * n_steps:
                 shot_taken = True
-                _log(f"run {i}: screenshot {screenshot} at step {newest[0]}")
+                try:
+                    pages[0].screenshot(path=str(screenshot), full_page=True, timeout=300_000)
+                    _log(f"run {i}: screenshot {screenshot} at step {newest[0]}")
+                except Exception as e:     # a loaded machine: the run's numbers still count
+                    _log(f"run {i}: no screenshot ({type(e).__name__}: {str(e)[:200]})")
     if swarm.returncode != 0:
         raise SystemExit(f"bench_web: the swarm exited with {swarm.returncode}:\n" + "".join(err_lines)[-3000:])
     _log(f"run {i}: swarm done")
@@ -239,7 +242,8 @@ def main() -> int:
     ap.add_argument("--days", type=int, default=1)
     ap.add_argument("--runs", type=int, default=3, help="runs per arm (alternated)")
     ap.add_argument("--browsers", type=int, default=10)
-    ap.add_argument("--screenshot", type=Path, default=None, help="a page's screenshot mid-run (last viewer run)")
+    ap.add_argument("--screenshot", type=Path, default=None,
+                    help="a page's screenshot mid-run, from one more (unmeasured) viewer run after the others")
     ap.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     a = ap.parse_args()
     from playwright.sync_api import sync_playwright
@@ -251,10 +255,11 @@ def main() -> int:
                                          headless=True, args=["--no-sandbox"])
             for i in range(2 * a.runs):
                 viewers = i % 2 == 1
-                shot = a.screenshot if viewers and i == 2 * a.runs - 1 else None
-                r = one_run(i, viewers, a, tmp, browser, shot)
+                r = one_run(i, viewers, a, tmp, browser, None)
                 rows.append(r)
                 print(json.dumps(r), flush=True)
+            if a.screenshot is not None:     # one more viewer run for the picture, outside the measured ones
+                one_run(2 * a.runs, True, a, tmp, browser, a.screenshot)
             browser.close()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
