@@ -149,6 +149,12 @@ def frontier(run) -> Figure | None:
     if rp:
         ax.scatter([rp["kh"] / n], [rp["cost_eur"]], marker="x", s=70, color="k", zorder=3,
                    label="bound's schedule replayed on the plant")
+    arm_kh = [a["kh_per_building_day"] for k, a in arms.items() if k != "bound"]
+    if arm_kh:   # the frontier runs far out at low comfort prices; show it where the arms are
+        ax.set_xlim(-0.05 * max(arm_kh), 3.0 * max(arm_kh))
+        edge = float(np.interp(3.0 * max(arm_kh), [p[0] for p in pts], [p[1] for p in pts]))
+        near = [c for k, c in pts if k <= 3.0 * max(arm_kh)] + [a["cost_eur"] for a in arms.values()] + [edge]
+        ax.set_ylim(min(near) - 0.05 * (max(near) - min(near)), max(near) + 0.1 * (max(near) - min(near)))
     ax.set_xlabel(f"comfort: K·h outside {run_band(run)[0]:g}–{run_band(run)[1]:g} °C per building per day")
     ax.set_ylabel(f"heat cost, days {w[0]}–{w[1]} [EUR]")
     ax.set_title(f"Cost against comfort (days {w[0]}–{w[1]})\n{run.label}", fontsize=11)
