@@ -10,6 +10,11 @@ plant and with the plant of the checkout at --before (an older tree: its top-lev
 modules, or `dhn.*` in a newer one), `--repeat` times each; prints each run, the fastest of each code and
 after / before. On a shared machine the fastest of several alternating runs is the fair figure.
 
+       python bench/bench_plant.py --data ../shared/data/belgium-2014 --before /work/base --interleave [--repeat 15]
+Both plants in one process (the older checkout's top-level modules beside `dhn.*`), each warmed up for a day
+of the thermostats, then stepped alternately in blocks of 100 steps, `--repeat` blocks each: the fastest block
+of each, so that both see the same load of the machine.
+
        python bench/bench_plant.py --generated --data ../shared/data/belgium-2014 [--gen-days 7] [--sizes 1000 10000]
 Generated radial networks (plant_sim/generator.py, as `dhn scenario` writes them): each size runs in its own
 process through the in-process runner with the default controller (the `dhn simulate --controller default`
@@ -164,6 +169,43 @@ def main_before_after(a) -> None:
         print(f"{n:>9} {b:>14.1f} {f:>13.1f} {f / b:>12.3f}")
 
 
+def main_interleave(a) -> None:
+    """Both checkouts' plants in this process, stepped alternately in blocks of 100 steps."""
+    sys.path.insert(0, str(a.before))
+    import importlib
+    old = [importlib.import_module(m) for m in ("agents.thermostat", "plant_sim.catalog", "plant_sim.data",
+                                                 "plant_sim.plant", "plant_sim.scenario")]
+    if not old[3].__file__.startswith(str(a.before)):
+        sys.exit(f"bench_plant: --interleave needs an older checkout with top-level modules, got {old[3].__file__}")
+    codes = {"before": (old[0].Hysteresis, old[1].pipe_types_from_catalog, old[2].load_inputs,
+                        old[2].load_pipe_catalog, old[3].Plant, old[4].build_scenario),
+             "after": _plant_modules(None)}
+    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores)")
+    print(f"{'buildings':>9} {'before us/step':>14} {'after us/step':>13} {'after/before':>12}"
+          f"   (fastest of {a.repeat} blocks of 100 steps each)")
+    for n in (100, 1000, 10000):
+        if n > 100 and a.data is None:
+            continue
+        plants = {}
+        for code, (hyst, types_of, load_inputs_, load_catalog, plant_cls, build) in codes.items():
+            cat = types_of(load_catalog(a.data / "pipe_catalog_twin.csv")) if a.data is not None else None
+            plant = plant_cls(build(None, n, cat), load_inputs_(a.data), 0, seed=0)
+            th = hyst(plant.air_c)
+            for _ in range(1440 if n <= 1000 else 240):
+                plant.step(th.update(plant.air_c))
+            plants[code] = (plant, th)
+        best = {"before": np.inf, "after": np.inf}
+        for _ in range(a.repeat):
+            for code, (plant, th) in plants.items():
+                t0 = time.perf_counter()
+                for _ in range(100):
+                    plant.step(th.update(plant.air_c))
+                best[code] = min(best[code], (time.perf_counter() - t0) / 100 * 1e6)
+        print(f"{n:>9} {best['before']:>14.1f} {best['after']:>13.1f} {best['after'] / best['before']:>12.3f}",
+              flush=True)
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", type=Path, default=None)
@@ -174,13 +216,17 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000], help="buildings of the generated networks")
     ap.add_argument("--before", type=Path, default=None,
                     help="an older checkout: run it and this one alternately, each size in fresh processes")
-    ap.add_argument("--repeat", type=int, default=3, help="runs of each code per size with --before")
+    ap.add_argument("--repeat", type=int, default=3, help="runs (blocks with --interleave) of each code per size")
+    ap.add_argument("--interleave", action="store_true", help="with --before: both plants in this process")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # child process: one generated size
     ap.add_argument("--one-plant", type=int, default=None, help=argparse.SUPPRESS)  # child: one layout size
     ap.add_argument("--code", type=Path, default=None, help=argparse.SUPPRESS)  # child: the checkout to import
     a = ap.parse_args()
     if a.one_plant is not None:
         print(json.dumps(run(a.one_plant, a.days, a.data, code=a.code)))
+        return
+    if a.before is not None and a.interleave:
+        main_interleave(a)
         return
     if a.before is not None:
         main_before_after(a)
