@@ -37,9 +37,9 @@ from dhn.agents.tcl import corner_priority, valve_open  # noqa: E402
 from dhn.bus.keys import DEFAULT_PREFIX, Keys  # noqa: E402
 from dhn.bus.messages import BusError, Malformed, decode, decode_message, encode, safe_callback  # noqa: E402
 from dhn.bus.node_cli import setup_logging  # noqa: E402
-from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session  # noqa: E402
-from dhn.bus.security import parse_ids  # noqa: E402
 from dhn.bus.readings import Readings  # noqa: E402
+from dhn.bus.security import parse_ids  # noqa: E402
+from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session  # noqa: E402
 from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C  # noqa: E402
 
 log = logging.getLogger("dhn.agent")

@@ -28,8 +28,8 @@ from dhn.aggregator.concentrator import concentrate_steps
 from dhn.bus.keys import DEFAULT_PREFIX, Keys
 from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback
 from dhn.bus.node_cli import setup_logging
-from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session
 from dhn.bus.security import format_ids, parse_ids
+from dhn.bus.session import DEFAULT_ENDPOINT, close_all, env_default, is_put, open_node_session
 
 log = logging.getLogger("dhn.concentrator")
 

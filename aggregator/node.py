@@ -26,9 +26,9 @@ from dhn.agents.tcl import valve_open
 from dhn.aggregator.journal import snapshot
 from dhn.bus.keys import Keys
 from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback
-from dhn.bus.session import close_all, env_default, is_put, open_node_session
-from dhn.bus.readings import Readings
 from dhn.bus.node_cli import add_run_args, setup_node
+from dhn.bus.readings import Readings
+from dhn.bus.session import close_all, env_default, is_put, open_node_session
 
 log = logging.getLogger("dhn.aggregator")
 
@@ -426,9 +426,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resume-at", type=int, default=None, metavar="STEP",
                     help="with --resume: go back to the state after dispatch step STEP (the plant's checkpoint)")
     a = ap.parse_args(argv)
+    from dhn.aggregator.factory import make_controller
     from dhn.aggregator.logic import AggregatorLogic
     from dhn.substation import SUBSTATION_MAX_FLOW_KG_S
-    from dhn.aggregator.factory import make_controller
     loaded, code = setup_node(a, "aggregator")
     if loaded is None:
         return code

@@ -16,8 +16,14 @@ import sys
 import threading
 
 from dhn.bus.node_cli import setup_logging
-from dhn.bus.session import (DEFAULT_ENDPOINT, ConfigError, env_default, prepare_runtime, session_config,
-                             zenoh_error_text)
+from dhn.bus.session import (
+    DEFAULT_ENDPOINT,
+    ConfigError,
+    env_default,
+    prepare_runtime,
+    session_config,
+    zenoh_error_text,
+)
 
 log = logging.getLogger("dhn.router")
 

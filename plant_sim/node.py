@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from dhn.clock import QUARTERS_PER_DAY, DispatchClock, run_quarter
 from dhn.bus.keys import Keys
 from dhn.bus.messages import MAX_STEP, BusError, Malformed, decode, encode, safe_callback
 from dhn.bus.node_cli import add_run_args, setup_node
-from dhn.bus.session import close_all, env_default, is_put, open_node_session
 from dhn.bus.security import parse_ids
+from dhn.bus.session import close_all, env_default, is_put, open_node_session
+from dhn.clock import QUARTERS_PER_DAY, DispatchClock, run_quarter
 
 log = logging.getLogger("dhn.plant")
 

@@ -201,7 +201,8 @@ def on(sample):
     key = pattern(str(sample.key_expr))
     try:
         m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
-        ok = isinstance(m, dict) and m.get("v") == 1 and isinstance(m.get("t"), float) and isinstance(m.get("kind"), str)
+        ok = (isinstance(m, dict) and m.get("v") == 1 and isinstance(m.get("t"), float)
+              and isinstance(m.get("kind"), str))
     except Exception:
         m, ok = None, False
     with lock:
@@ -249,9 +250,9 @@ def _zenoh_session(ep: str):
 
 
 def test_bus_subscriber_with_zenoh_and_msgpack_only_sees_every_key(tmp_path):
-    """A short swarm run (10 agents, random controller, paced to 3000x real time) watched by a zenoh+msgpack-only subscriber, with
-    malformed messages injected on the plant's and the aggregator's inputs: every documented key is seen and
-    decodes, the nodes drop and count the garbage, and the run still equals `dhn simulate`."""
+    """A short swarm run (10 agents, random controller, paced to 3000x real time) watched by a zenoh+msgpack-only
+    subscriber, with malformed messages injected on the plant's and the aggregator's inputs: every documented key
+    is seen and decodes, the nodes drop and count the garbage, and the run still equals `dhn simulate`."""
     from dhn.launch.simulate import RunConfig, simulate
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = f"bustest{int(time.time() * 1000) % 10**8}"
@@ -267,7 +268,8 @@ def test_bus_subscriber_with_zenoh_and_msgpack_only_sees_every_key(tmp_path):
         assert sub.stdout.readline().strip() == "subscribed"
         run_dir = tmp_path / "swarm"
         sw = subprocess.Popen([sys.executable, "-m", "dhn", "swarm", "--router", ep, "--prefix", prefix,
-                               "--controller", "random", "--days", "1", "--buildings", "10", "--quiet", "--realtime", "3000",
+                               "--controller", "random", "--days", "1", "--buildings", "10", "--quiet",
+                               "--realtime", "3000",
                                "--timeout", "400", "--out", str(run_dir)], cwd=REPO, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True)
         procs.append(sw)

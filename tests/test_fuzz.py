@@ -36,8 +36,17 @@ from hypothesis import strategies as st
 
 from dhn.bus import messages as bus
 from dhn.bus.keys import Keys
-from dhn.bus.messages import (COMMON, MAX_BUILDINGS, SCHEMAS, SUBSCHEMAS, VERSION, BusError, decode, encode,
-                              max_payload_bytes)
+from dhn.bus.messages import (
+    COMMON,
+    MAX_BUILDINGS,
+    SCHEMAS,
+    SUBSCHEMAS,
+    VERSION,
+    BusError,
+    decode,
+    encode,
+    max_payload_bytes,
+)
 from dhn.bus.session import free_tcp_port, wait_listening
 from tests.test_swarm import stop_processes
 
@@ -678,14 +687,14 @@ def _plant_inputs():
 @pytest.fixture(scope="module")
 def nodes():
     """The real node objects on in-memory sessions, declared as over zenoh: {name: (node, session, state())}."""
+    from dhn.agents.node import AgentNode
     from dhn.aggregator.logic import AggregatorLogic
     from dhn.aggregator.node import AggregatorNode
-    from dhn.agents.node import AgentNode
-    from dhn.substation import SUBSTATION_MAX_FLOW_KG_S
     from dhn.launch.monitor import MonitorState, attach
     from dhn.launch.simulate import make_controller
     from dhn.plant_sim.node import PlantNode
     from dhn.plant_sim.plant import Plant
+    from dhn.substation import SUBSTATION_MAX_FLOW_KG_S
     keys = Keys(PREFIX)
     inputs, scenario, row = _plant_inputs()
     out = {}
@@ -939,7 +948,7 @@ def build_corpus() -> tuple[list[tuple], dict[str, collections.Counter]]:
     for payload, _how, _n in _collect(malformed("join"), 25):
         items.append(("query", K.join, payload, "join"))
     items.append(("query", K.join, None, "join"))
-    for _a, key, _p, kind in items:
+    for _a, _key, _p, kind in items:
         if kind == "join":
             expect["plant"]["join"] += 1
         else:

@@ -255,7 +255,7 @@ def client_config(user: str | None = None, password: str | None = None, tls: Tls
 
 def new_password() -> str:
     """A random password (secrets, 192 bits, URL-safe characters: no ':' or newline for the dictionary)."""
-    import secrets   # here, not at the top: it loads OpenSSL (~3.5 MB RSS), which no agent process needs
+    import secrets  # here, not at the top: it loads OpenSSL (~3.5 MB RSS), which no agent process needs
     return secrets.token_urlsafe(24)
 
 
