@@ -8,19 +8,18 @@ from pathlib import Path
 
 import numpy as np
 
-from dhn.aggregator.controllers import QUARTERS_PER_DAY
-from dhn.aggregator.controllers import CONTROLLER_NAMES
+from dhn.aggregator.controllers import CONTROLLER_NAMES, QUARTERS_PER_DAY
 from dhn.aggregator.costs import thermal_price_eur_mwh
 from dhn.aggregator.factory import make_controller  # noqa: F401 (dhn.launch.simulate.make_controller)
 from dhn.aggregator.peak import DEFAULT_PEAK_POLICY, PEAK_POLICIES
-from dhn.progress import Progress
+from dhn.clock import QUARTER_S
 from dhn.launch.inprocess import ArmResult, run_arm
 from dhn.launch.summary import daily_rows, write_run
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
 from dhn.plant_sim.catalog import load_data_and_scenario
 from dhn.plant_sim.plant import Plant
-from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
 from dhn.plant_sim.scenario import Scenario, ScenarioError, with_heating_system
-from dhn.clock import QUARTER_S
+from dhn.progress import Progress
 
 CONTROL_DT_S = int(QUARTER_S)
 
