@@ -20,7 +20,7 @@ PNG_SIG = b"\x89PNG\r\n\x1a\n"
 HAS_MPC = importlib.util.find_spec("dhn.aggregator.mpc") is not None
 
 EXPECTED = {
-    "arb": ["tracking.png", "arbitrage_overview.png", "power_snapshot.png", "policy_map.png"],
+    "arb": ["tracking.png", "arbitrage_overview.png", "power_snapshot.png", "bound_frontier.png", "policy_map.png"],
     "peak": ["tracking.png", "peak_overview.png", "peak_profile.png", "policy_map.png"],
     "rnd": ["tracking.png", "power_snapshot.png"],
 }
