@@ -1,7 +1,7 @@
 """What the exact plug-flow pipes change: the old fixed 96-parcel buffers against today's, same runs.
 
     nice -n 10 python experiments/transport_delay_effect.py generated --data ../shared/data/belgium-2014 \\
-        --before /work/base [--sizes 1000 10000] [--days 7] [--out runs/transport_delay_generated.json]
+        --before /work/base [--sizes 1000 10000] [--days 7] [--start-day 0] [--out runs/transport_delay_generated.json]
 
 For each size, one generated network (plant_sim/generator.py, seed 0, as `dhn scenario` writes it) is
 written to TOML and run for `--days` days with the default controller (thermostats) in-process, once
@@ -57,7 +57,7 @@ def child(a) -> None:
     """One run; writes its series to --result (npz) and prints a JSON line of its merge counts."""
     Plant, load_scenario, build_scenario, load_inputs, run_arm, DefaultController = _modules(a.code)
     sc = load_scenario(a.scenario) if a.scenario is not None else build_scenario(None, None, None)
-    plant = Plant(sc, load_inputs(a.data), 0, seed=0)
+    plant = Plant(sc, load_inputs(a.data), 96 * a.start_day, seed=0)
     if a.perturb_k:
         plant.air_c += a.perturb_k
     counts = {"merge_pipe_steps": 0, "steps_with_merge": 0, "link_merge_steps": 0}
@@ -89,9 +89,10 @@ def child(a) -> None:
                       "overflows": overflows}))
 
 
-def _run(code: Path | None, data: Path, days: int, scenario: Path | None, result: Path, perturb_k: float = 0.0):
+def _run(code: Path | None, data: Path, days: int, scenario: Path | None, result: Path, perturb_k: float = 0.0,
+         start_day: int = 0):
     cmd = [sys.executable, __file__, "child", "--data", str(data), "--days", str(days), "--result", str(result),
-           "--perturb-k", repr(perturb_k)]
+           "--perturb-k", repr(perturb_k), "--start-day", str(start_day)]
     if scenario is not None:
         cmd += ["--scenario", str(scenario)]
     if code is not None:
@@ -134,9 +135,10 @@ def main_generated(a) -> None:
         for n in a.sizes:
             f = Path(d) / f"generated_{n}.toml"
             f.write_text(scenario_to_toml(radial_network_doc(n, types, seed=0)))
-            old_c, old = _run(a.before, a.data, a.days, f, Path(d) / f"old_{n}.npz")
-            new_c, new = _run(None, a.data, a.days, f, Path(d) / f"new_{n}.npz")
-            row = {"buildings": n, "days": a.days, "old": old_c, "new": new_c, **compare(old, new)}
+            old_c, old = _run(a.before, a.data, a.days, f, Path(d) / f"old_{n}.npz", start_day=a.start_day)
+            new_c, new = _run(None, a.data, a.days, f, Path(d) / f"new_{n}.npz", start_day=a.start_day)
+            row = {"buildings": n, "days": a.days, "start_day": a.start_day, "old": old_c, "new": new_c,
+                   **compare(old, new)}
             row["old_merge_share_of_pipe_steps"] = old_c["merge_pipe_steps"] / (2 * old_c["pipes"] * old_c["steps"])
             row["old_share_of_steps_with_merge"] = old_c["steps_with_merge"] / old_c["steps"]
             out[str(n)] = row
@@ -169,6 +171,7 @@ def main() -> None:
     ap.add_argument("--before", type=Path, default=Path("/work/base"))
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000])
     ap.add_argument("--days", type=int, default=None, help="7 for generated, 80 for noise")
+    ap.add_argument("--start-day", type=int, default=0, help="first day, counted from the data's first (generated)")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--code", type=Path, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--scenario", type=Path, default=None, help=argparse.SUPPRESS)
