@@ -48,11 +48,19 @@ def _mounted(path: str, deploy_dir: Path) -> Path:
 def test_every_service_command_exists_and_runs_help():
     sv = _compose()["services"]
     assert {"router", "plant", "aggregator", "agents", "monitor"} <= set(sv)
+    dockerfile = (REPO / "Dockerfile").read_text()
+    targets = {line.split()[-1] for line in dockerfile.splitlines() if line.upper().startswith("FROM ") and " AS " in
+               line.upper()}
     for name, s in sv.items():
         cmd = s["command"]
         if name == "router":
-            assert cmd[:2] == ["-c", f"{MOUNT}/router.json5"]
+            assert s["image"].startswith("eclipse/zenoh") and cmd[:2] == ["-c", f"{MOUNT}/router.json5"]
             continue
+        if "build" in s:
+            assert s["build"]["target"] in targets, name
+        else:
+            assert any(o.get("image") == s["image"] and "build" in o for o in sv.values()), name
+        assert name == "monitor" or s["environment"]["DHN_ROUTER"] == "tcp/router:7447", name
         if cmd[:2] == ["python", "-m"]:
             assert cmd[2].startswith("dhn."), cmd
             assert importlib.util.find_spec(cmd[2]) is not None, cmd
@@ -130,11 +138,12 @@ def test_generated_credentials_refuse_anonymous_clients_on_a_real_router(deploym
         keys = Keys("dhn")
         plant = open_session(ep, timeout_s=5, config_file=deployment / "plant.json5")
         mon = open_session(ep, timeout_s=5, config_file=deployment / "monitor.json5")
-        got: list[bytes] = []
+        mon_pub = open_session(ep, timeout_s=5, config_file=deployment / "monitor.json5")   # not mon: zenoh
+        got: list[bytes] = []                                      # delivers a session's own puts locally
         sub = mon.declare_subscriber(keys.readings, lambda s: got.append(s.payload.to_bytes()))
         try:
             time.sleep(0.5)
-            mon.put(keys.readings, b"from-monitor")
+            mon_pub.put(keys.readings, b"from-monitor")
             plant.put(keys.readings, b"from-plant")
             deadline = time.monotonic() + 5
             while b"from-plant" not in got and time.monotonic() < deadline:
@@ -145,6 +154,7 @@ def test_generated_credentials_refuse_anonymous_clients_on_a_real_router(deploym
             sub.undeclare()
             plant.close()
             mon.close()
+            mon_pub.close()
     finally:
         router.terminate()
         router.wait(10)

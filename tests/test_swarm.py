@@ -3,14 +3,12 @@ the docker-compose deployment is well formed."""
 from __future__ import annotations
 
 import datetime as dt
-import importlib.util
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
-import tomllib
 import uuid
 from pathlib import Path
 
@@ -328,44 +326,3 @@ def test_agents_fail_over_to_their_thermostats_and_back(tmp_path):
     assert after and max(modes) in after, "the agents did not return to the market"
     assert agg2.returncode == 0
     assert not _wait_gone(prefix)
-
-
-# ---------------------------------------------------------------------------------------------- deployment
-def test_docker_compose_structure_and_commands():
-    yaml = pytest.importorskip("yaml")
-    compose = yaml.safe_load((REPO / "docker-compose.yml").read_text())
-    sv = compose["services"]
-    assert {"router", "plant", "aggregator", "agent", "monitor"} <= set(sv)
-    assert sv["router"]["image"].startswith("eclipse/zenoh")
-    assert any("7447" in str(c) for c in sv["router"]["command"])
-    assert sv["agent"]["deploy"]["replicas"] == 100
-    dockerfile = (REPO / "Dockerfile").read_text()
-    targets = {line.split()[-1] for line in dockerfile.splitlines() if line.upper().startswith("FROM ") and " AS " in
-               line.upper()}
-    scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
-    for name, s in sv.items():
-        if name == "router":
-            continue
-        if "build" in s:
-            assert s["build"]["target"] in targets, name
-        else:
-            assert any(o.get("image") == s["image"] and "build" in o for o in sv.values()), name
-        env = s.get("environment", {})
-        cmd = s["command"]
-        if name != "monitor":
-            assert env.get("DHN_ROUTER") == "tcp/router:7447", name
-        else:
-            assert "tcp/router:7447" in cmd
-        if cmd[:2] == ["python", "-m"]:
-            mod = cmd[2]
-            assert importlib.util.find_spec(mod) is not None, mod
-            r = subprocess.run([sys.executable, "-m", mod, "--help"], cwd=REPO, capture_output=True, text=True,
-                               timeout=120)
-            assert r.returncode == 0, (mod, r.stderr)
-        else:
-            assert cmd[0] in scripts, cmd
-            r = subprocess.run([sys.executable, "-m", "dhn", *cmd[1:2], "--help"], cwd=REPO, capture_output=True,
-                               text=True, timeout=120)
-            assert r.returncode == 0, r.stderr
-    # the agent image installs the package without its dependencies and then only its own `agent` extra
-    assert "['agent']" in dockerfile and "pip install --no-deps ." in dockerfile
