@@ -157,7 +157,8 @@ def frontier(run) -> Figure | None:
         ax.set_ylim(min(near) - 0.05 * (max(near) - min(near)), max(near) + 0.1 * (max(near) - min(near)))
     ax.set_xlabel(f"comfort: K·h outside {run_band(run)[0]:g}–{run_band(run)[1]:g} °C per building per day")
     ax.set_ylabel(f"heat cost, days {w[0]}–{w[1]} [EUR]")
-    ax.set_title(f"Cost against comfort (days {w[0]}–{w[1]})\n{run.label}", fontsize=11)
+    heating = run.summary.get("heating") or "radiator"
+    ax.set_title(f"Cost against comfort (days {w[0]}–{w[1]}, {heating} heating)\n{run.label}", fontsize=11)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")
     return fig
