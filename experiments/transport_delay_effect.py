@@ -15,9 +15,9 @@ run's heat, pipe losses and air temperatures.
         --before /work/base [--days 80]
 
 The default 100-building run's daily heat with the old plant, unperturbed and with every building's
-initial air temperature raised by 1e-9 K: how much daily heat moves from a perturbation far below any
-physics change (the thermostats' hysteresis turns it into different switching instants), the floor
-against which the new plant's daily change is read.
+initial air temperature raised by --perturb-k (default 1e-9 K): how much daily heat moves from a
+perturbation of the buildings alone (large enough ones make the thermostats switch at other instants),
+the floor against which the new plant's daily change is read.
 """
 from __future__ import annotations
 
@@ -152,9 +152,10 @@ def main_noise(a) -> None:
     out = {}
     with tempfile.TemporaryDirectory() as d:
         _, base = _run(a.before, a.data, a.days, None, Path(d) / "old.npz")
-        _, pert = _run(a.before, a.data, a.days, None, Path(d) / "old_perturbed.npz", perturb_k=1e-9)
+        _, pert = _run(a.before, a.data, a.days, None, Path(d) / "old_perturbed.npz", perturb_k=a.perturb_k)
+        out[f"old_perturbed_{a.perturb_k:g}K"] = compare(base, pert)
+        print(json.dumps(out), flush=True)
         new_c, new = _run(None, a.data, a.days, None, Path(d) / "new.npz")
-        out["old_perturbed_1e-9K"] = compare(base, pert)
         out["new"] = {**compare(base, new), "counts": new_c}
     for k, v in out.items():
         print(k, json.dumps({x: v[x] for x in ("daily_heat_max_rel_change", "daily_heat_mean_rel_change",
@@ -176,16 +177,19 @@ def main() -> None:
     ap.add_argument("--code", type=Path, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--scenario", type=Path, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--result", type=Path, default=None, help=argparse.SUPPRESS)
-    ap.add_argument("--perturb-k", type=float, default=0.0, help=argparse.SUPPRESS)
+    ap.add_argument("--perturb-k", type=float, default=None,
+                    help="noise: raise the initial air temperatures by this, K (default 1e-9)")
     a = ap.parse_args()
     a.data = a.data.resolve()
     if a.mode == "child":
+        a.perturb_k = a.perturb_k or 0.0
         child(a)
     elif a.mode == "generated":
         a.days = a.days or 7
         main_generated(a)
     else:
         a.days = a.days or 80
+        a.perturb_k = 1e-9 if a.perturb_k is None else a.perturb_k
         main_noise(a)
 
 
