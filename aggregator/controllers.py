@@ -13,8 +13,8 @@ from dhn.aggregator.costs import quarter_cost_eur
 from dhn.aggregator.exploration import harmonic_temperature
 from dhn.aggregator.fqi import FittedQIteration
 from dhn.aggregator.state import ARBITRAGE_FEATURES, PEAK_FEATURES
+from dhn.clock import QUARTERS_PER_DAY
 
-QUARTERS_PER_DAY = 96
 
 
 CONTROLLER_NAMES = ("default", "random", "rule", "fqi")

@@ -653,7 +653,7 @@ class FittedQIteration(BaseEstimator):
 
         ``tau`` is in Q units (euro); ``tau <= 0`` is greedy.  To use a
         unit-free temperature multiply it by ``self.q_spread_`` (see
-        :func:`aggregator.exploration.exploration_temperature`).  ``rng`` is a
+        :func:`dhn.aggregator.exploration.absolute_temperature`).  ``rng`` is a
         ``numpy.random.Generator``, a ``RandomState``, a seed or ``None``.
         """
         q = self.q_values(X)

@@ -29,6 +29,7 @@ from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback
 from dhn.bus.node_cli import add_run_args, setup_node
 from dhn.bus.readings import Readings
 from dhn.bus.session import close_all, env_default, is_put, open_node_session
+from dhn.clock import QUARTER_S
 
 log = logging.getLogger("dhn.aggregator")
 
@@ -332,14 +333,14 @@ class AggregatorNode:
 
     def _is_quarter_end(self, m: dict) -> bool:
         """Step m is the last dispatch step of its quarter (the plant's next readings end the quarter)."""
-        per_q = int(round(900.0 / self.logic.dispatcher.pi.dt_s))
+        per_q = int(round(QUARTER_S / self.logic.dispatcher.pi.dt_s))
         return m["k"] % per_q == per_q - 1
 
     def _rejoin_after_gap(self, m: dict, ck) -> None:
         """Steps ck.step+1 .. m.k-1 ran without this aggregator: drop the open transition if its quarter is gone."""
         self.stats["steps_missed"] += m["k"] - ck.step - 1
         log.warning("aggregator: resumed at step %d, %d steps after the journal's last", m["k"], m["k"] - ck.step - 1)
-        per_q = int(round(900.0 / self.logic.dispatcher.pi.dt_s))
+        per_q = int(round(QUARTER_S / self.logic.dispatcher.pi.dt_s))
         q_now, q_ck = m["k"] // per_q, ck.step // per_q
         closes_own = m["quarter_start"] and q_now == q_ck + 1    # this message ends the journal's open quarter
         if q_now != q_ck and not closes_own:

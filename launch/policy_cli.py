@@ -15,7 +15,7 @@ REQUIRED = ("x", "u", "c", "x_next", "day", "feature_names")
 
 
 def load_tuples(path: Path) -> dict[str, np.ndarray]:
-    """Read and check a tuples.npz file (CONTRACTS.md); InputError names the file and the array."""
+    """Read and check a tuples.npz file (docs/INTERFACES.md); InputError names the file and the array."""
     try:
         with np.load(path, allow_pickle=False) as z:
             t = {k: z[k] for k in z.files}

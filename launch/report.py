@@ -558,7 +558,10 @@ def render_report(run_dir: Path, day: int | None = None, out=None, err=None) -> 
     """Render the figures and report.md; return the exit code (raises ReportInputError)."""
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
-    from dhn.launch import figures as F
+    try:
+        from dhn.launch import figures as F
+    except ImportError as e:
+        raise ReportInputError(f"dhn report draws with matplotlib: pip install 'dhn-tcl-control[figures]' ({e})") from None
 
     run = load_run(Path(run_dir))
     figdir = run.run_dir / "figures"

@@ -17,9 +17,9 @@ from dhn.substation import open_flow_kg_s
 from dhn.plant_sim import kernel
 from dhn.plant_sim.buildings import BuildingArrays, infiltration_factor, internal_gains_w, sample_buildings
 from dhn.plant_sim.scenario import Scenario
+from dhn.clock import QUARTER_S, QUARTERS_PER_DAY
 
 INITIAL_RETURN_C = 35.0
-ROW_S = 900.0
 EMITTER_RADIANT_FRACTION = 0.0
 """Share of the emitter's conductance that couples to the envelope surfaces (radiation) rather than the air."""
 
@@ -81,7 +81,7 @@ class Plant:
 
     def __init__(self, scenario: Scenario, inputs, start_row: int, seed: int = 0, dt_s: float = 60.0,
                  buildings: BuildingArrays | None = None):
-        if not (0.0 < dt_s <= 60.0) or ROW_S % dt_s:
+        if not (0.0 < dt_s <= 60.0) or QUARTER_S % dt_s:
             raise ValueError(f"plant step dt_s={dt_s}: must divide 900 s and be at most 60 s")
         self.scenario = scenario
         self.inputs = inputs
@@ -188,7 +188,7 @@ class Plant:
     @property
     def row(self) -> int:
         """Index into the InputSeries of the 15-minute interval holding the current time."""
-        return self.start_row + int(self.t_s // ROW_S)
+        return self.start_row + int(self.t_s // QUARTER_S)
 
     def update_inputs(self, clamp: bool = False) -> None:
         """Load the inputs of the current 15-minute row (`clamp`: the last row when past the data's end,
@@ -219,7 +219,7 @@ class Plant:
         sc = self.scenario
         dt = self.dt_s
         np.multiply(valve_open, self.open_flow_kg_s, out=self.building_flow)
-        hour = ((self.start_row % 96) * ROW_S + self.t_s + 0.5 * dt) / 3600.0 % 24.0
+        hour = ((self.start_row % QUARTERS_PER_DAY) * QUARTER_S + self.t_s + 0.5 * dt) / 3600.0 % 24.0
         q_air = self._q_air_sol + internal_gains_w(self.b, hour)
         pump_pa, vratio, n_over = kernel.hydraulics(
             self.pipe_from, self.pipe_to, self.length_m, self.diam_m, self.area_m2, self.rough, self.vmax,

@@ -315,33 +315,24 @@ def paper_scenario_doc(n_buildings: int, types: list[PipeType], chp: Chp | None 
     return doc
 
 
-def scenario_to_toml(doc: dict) -> str:
-    """Write a scenario document as TOML (the subset of TOML scenarios use)."""
-    def val(v: Any) -> str:
-        if isinstance(v, str):
-            return '"' + v.replace('\\', '\\\\').replace('"', '\\"') + '"'
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        return repr(v)
+def _plain(v: Any) -> Any:
+    """A TOML-writable copy of a scenario value: numpy scalars to Python ones, tuples to lists."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if hasattr(v, "item") and callable(v.item) and not isinstance(v, (str, bytes)):
+        return v.item()          # numpy scalar (np.float64(1.5) -> 1.5)
+    return v
 
-    out: list[str] = []
-    for key in ("scenario", "chp", "network"):
-        if key in doc:
-            out.append(f"[{key}]")
-            out += [f"{k} = {val(v)}" for k, v in doc[key].items()]
-            out.append("")
-    for tname, over in doc.get("building_types", {}).items():
-        out.append(f"[building_types.{tname}]")
-        out += [f"{k} = {val(v)}" for k, v in over.items()]
-        out.append("")
-    for key in ("pipe_types", "nodes", "pipes", "buildings"):
-        for row in doc.get(key, []):
-            out.append(f"[[{key}]]")
-            out += [f"{k} = {val(v)}" for k, v in row.items()]
-            out.append("")
-    return "\n".join(out)
+
+def scenario_to_toml(doc: dict) -> str:
+    """Write a scenario document as TOML (tomli-w; `load_scenario` reads it back unchanged)."""
+    import tomli_w
+    order = ("scenario", "chp", "network", "building_types", "pipe_types", "nodes", "pipes", "buildings")
+    plain = {k: _plain(doc[k]) for k in order if k in doc}
+    plain.update({k: _plain(v) for k, v in doc.items() if k not in plain})
+    return tomli_w.dumps(plain)
 
 
 def with_heating_system(sc: Scenario, heating: str | None) -> Scenario:

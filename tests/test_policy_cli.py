@@ -1,4 +1,4 @@
-"""`dhn policy fit` from a tuples file alone (CONTRACTS.md)."""
+"""`dhn policy fit` from a tuples file alone (docs/INTERFACES.md)."""
 from __future__ import annotations
 
 import json
