@@ -11,6 +11,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -21,6 +22,7 @@ def main() -> int:
     ap.add_argument("--start", type=dt.date.fromisoformat, default=dt.date(2014, 1, 1))
     ap.add_argument("--days", type=int, default=80)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--from-day", type=int, default=0, help="solve the bound of days FROM_DAY.. only (null before)")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
     from dhn.launch.inprocess import run_arm
@@ -34,11 +36,14 @@ def main() -> int:
     t0 = time.monotonic()
     base = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s)
     t_default = time.monotonic() - t0
-    peaks, solve_s = peak_bound_days(make_plant(cfg, scenario, inputs, start_row), inputs, start_row, a.days,
-                                     np.stack(ctl.states), cfg.band_c, base)
+    f = a.from_day
+    tail_arm = SimpleNamespace(pipe_loss_kwh=np.asarray(base.pipe_loss_kwh)[f * 96:])
+    tail, solve_s = peak_bound_days(make_plant(cfg, scenario, inputs, start_row), inputs, start_row + f * 96,
+                                    a.days - f, np.stack(ctl.states)[f:], cfg.band_c, tail_arm)
+    peaks = np.r_[np.full(f, np.nan), tail]
     default_peak = np.asarray(base.chp_kw, float).reshape(a.days, 96).max(axis=1)
     doc = {"schema": 1, "seed": a.seed, "start": a.start.isoformat(), "days": a.days,
-           "bound_peak_kw": [float(p) for p in peaks], "default_peak_kw": [float(p) for p in default_peak],
+           "bound_peak_kw": [None if np.isnan(p) else float(p) for p in peaks], "default_peak_kw": [float(p) for p in default_peak],
            "solve_s": solve_s, "default_s": t_default}
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(doc))
