@@ -124,7 +124,8 @@ def quarter_models(bld, i: int, inputs, row0: int, n_rows: int, dt_s: float = 60
     quarter = (row0 + np.arange(n_rows)) % QUARTERS_PER_DAY
     hours = ((quarter[:, None] * ROW_S + np.arange(sub)[None, :] * dt_s + 0.5 * dt_s) / 3600.0) % 24.0
     h = (hours - bld.gain_phase_h[i]) % 24.0
-    gains = internal_gains_w(SimpleNamespace(internal_gain_w=bld.internal_gain_w[i], gain_phase_h=0.0), h)               # (R, sub) W, the plant's profile of building i
+    # (R, sub) W, the plant's profile of building i
+    gains = internal_gains_w(SimpleNamespace(internal_gain_w=bld.internal_gain_w[i], gain_phase_h=0.0), h)
     check = sorted({int(round(sub * (j + 1) / points)) for j in range(points)})
     a = np.broadcast_to(np.eye(3), (n_rows, 3, 3)).copy()
     bq = np.zeros((n_rows, 3))
@@ -138,7 +139,9 @@ def quarter_models(bld, i: int, inputs, row0: int, n_rows: int, dt_s: float = 60
         bq = np.einsum("rij,rj->ri", m, bq) + heat_col
         w = np.einsum("rij,rj->ri", m, w) + np.einsum("rij,rj->ri", s_inv, e)
         if j + 1 in check:
-            pa.append(a[:, AIR, :].copy()); pb.append(bq[:, AIR].copy()); pw.append(w[:, AIR].copy())
+            pa.append(a[:, AIR, :].copy())
+            pb.append(bq[:, AIR].copy())
+            pw.append(w[:, AIR].copy())
     mflow = open_flow_kg_s(t_out, supply_c, bld.design_heat_kw[i])
     mcp = mflow * WATER_CP_J_KG_K
     g = mcp * (1.0 - np.exp(-bld.ua_exchanger_w_k[i] / mcp)) / 1000.0
@@ -180,8 +183,10 @@ def condense(qm: QuarterModels, t0: int, n: int, x0: np.ndarray) -> DayLp:
     P = qm.pa.shape[1]
     x = np.asarray(x0, float).copy()
     sens = np.zeros((3, n))
-    t_free = np.empty(n * P); t_gain = np.zeros((n * P, n))
-    h_free = np.empty(n); h_gain = np.zeros((n, n))
+    t_free = np.empty(n * P)
+    t_gain = np.zeros((n * P, n))
+    h_free = np.empty(n)
+    h_gain = np.zeros((n, n))
     for t in range(n):
         r = t0 + t
         for p in range(P):
@@ -384,7 +389,8 @@ def peak_bound_exact_kw(bld, inputs, row0: int, x0: np.ndarray, band_c: tuple[fl
     a_blk = sp.hstack([a_blk, sp.csr_matrix((a_blk.shape[0], 1))], format="csr")
     cols = (np.arange(nb)[:, None] * nv + np.arange(R)[None, :]).ravel()
     rows = np.tile(np.arange(R), nb)
-    peak = sp.csr_matrix((np.r_[np.ones(nb * R), -np.ones(R)], (np.r_[rows, np.arange(R)], np.r_[cols, np.full(R, n - 1)])),
+    peak = sp.csr_matrix((np.r_[np.ones(nb * R), -np.ones(R)],
+                          (np.r_[rows, np.arange(R)], np.r_[cols, np.full(R, n - 1)])),
                          shape=(R, n))
     c = np.zeros(n)
     for i in range(nb):
@@ -434,7 +440,8 @@ def peak_bound_kw(days_lp: list[DayLp], band_c: tuple[float, float], loss_kw: np
             w, e_min = (None, None) if end is None or end[j] is None else end[j]
             out = solve_day(d, band_c, lam, None, w, e_min)
             if out is None:
-                out = solve_day(d, band_c, lam, STRICT_EUR_PER_KH, w, e_min) or solve_day(d, band_c, lam, STRICT_EUR_PER_KH)
+                out = (solve_day(d, band_c, lam, STRICT_EUR_PER_KH, w, e_min)
+                       or solve_day(d, band_c, lam, STRICT_EUR_PER_KH))
             if out is not None:
                 heat += out[0]
         value = float(pi @ (heat + loss))

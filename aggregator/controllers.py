@@ -15,8 +15,6 @@ from dhn.aggregator.fqi import FittedQIteration
 from dhn.aggregator.state import ARBITRAGE_FEATURES, PEAK_FEATURES
 from dhn.clock import QUARTERS_PER_DAY
 
-
-
 CONTROLLER_NAMES = ("default", "random", "rule", "fqi")
 """`--controller` choices: the classes here, and the rule-based baseline in aggregator.rule."""
 
@@ -44,8 +42,12 @@ class Transitions:
     day: list = field(default_factory=list)
 
     def add(self, x, u, c, power_kw, x_next, day) -> None:
-        self.x.append(np.asarray(x, float)); self.u.append(float(u)); self.c.append(float(c))
-        self.power_kw.append(float(power_kw)); self.x_next.append(np.asarray(x_next, float)); self.day.append(int(day))
+        self.x.append(np.asarray(x, float))
+        self.u.append(float(u))
+        self.c.append(float(c))
+        self.power_kw.append(float(power_kw))
+        self.x_next.append(np.asarray(x_next, float))
+        self.day.append(int(day))
 
     def __len__(self) -> int:
         return len(self.u)

@@ -84,9 +84,9 @@ by tens of euro, the action by about one).  The backward sweep's window models s
 ``c = cost_rate[t] * m + rest`` (on the DHN: the quarter's heat price times the delivered power,
 and no rest), pass the rates per time step and ``fit(..., cost_measure=m)``.  Then
 ``Q(x, u) = r(x) M(x, u) + W(x, u)``: ``M`` regresses the measured quantity on ``[x, u]`` once (it
-does not depend on the prices), and the Q-iterations regress only ``W = rest + gamma min_u' Q(x', u')``.  The price of the
-current step then enters every action's value exactly, instead of through tree leaves that pool
-steps with other prices; this is the "cost function is known, only the dynamics are learned" of the
+does not depend on the prices), and the Q-iterations regress only ``W = rest + gamma min_u' Q(x', u')``.
+The price of the current step then enters every action's value exactly, instead of through tree leaves
+that pool steps with other prices; this is the "cost function is known, only the dynamics are learned" of the
 issue, applied inside the regression as well as to the stored costs.
 
 ``terminal``: when not given and ``time_feature`` is set, transitions starting

@@ -33,12 +33,13 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "experiments"))
 
+from replay_coldest import MatureGreedy, replay_day, warm_plant  # noqa: E402
+
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DefaultController  # noqa: E402
 from dhn.aggregator.costs import thermal_price_eur_mwh  # noqa: E402
 from dhn.aggregator.mpc import MpcController  # noqa: E402
 from dhn.plant_sim.data import load_inputs  # noqa: E402
 from dhn.plant_sim.scenario import build_scenario  # noqa: E402
-from replay_coldest import MatureGreedy, replay_day, warm_plant  # noqa: E402
 
 FULL_FIT_KWARGS = dict(strategy="full", n_iterations=QUARTERS_PER_DAY, horizon=QUARTERS_PER_DAY, time_feature=0,
                        n_estimators=50, min_samples_leaf=2, baseline_leaf=None, n_jobs=2)
@@ -105,7 +106,7 @@ def main() -> int:
                 def make(_p):
                     return DefaultController()
             else:
-                def make(_p, kw=kw, known=name == "fast"):
+                def make(_p, kw=kw, known=name == "fast", seen=seen, r=r):
                     return MatureGreedy(seen, sc.chp.max_thermal_kw, seed, r, lam_all, fit_kwargs=kw, known_cost=known)
             row[name], arm, ctl = replay_day(warm, make, r, lam_all, a.settle)
             row[name + "_violation_kh"] = float(arm.violation_kh.sum())

@@ -111,7 +111,8 @@ def main() -> int:
     ap.add_argument("--days", type=int, default=1)
     ap.add_argument("--controller", default="random")
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "belgium-2014",
-                    help="data folder (its pipe catalog sizes a 1,000-building network; the embedded one stops at DN100)")
+                    help="data folder (its pipe catalog sizes a 1,000-building network; "
+                         "the embedded one stops at DN100)")
     ap.add_argument("--scenario", type=Path, default=None, help="scenario file (e.g. from `dhn scenario`)")
     ap.add_argument("--valves", choices=("award", "agents"), default="award",
                     help="award: the plant steps on the concentrators' awards; agents: on every agent's valve command")
@@ -175,7 +176,8 @@ def main() -> int:
                   + (["--clearing-from", f"h{h}"] if a.valves == "agents" else ["--valve-confirm", a.confirm]), ns)
         if plant.wait(3600 * a.days) != 0 or agg.wait(120) != 0:
             raise RuntimeError(f"the run failed; logs in {logs}:\n"
-                               + (logs / "plant.log").read_text()[-2000:] + (logs / "dhn.aggregator.log").read_text()[-2000:])
+                               + (logs / "plant.log").read_text()[-2000:]
+                               + (logs / "dhn.aggregator.log").read_text()[-2000:])
         wall = time.monotonic() - t_wall
     finally:
         for p in procs:
@@ -201,7 +203,8 @@ def main() -> int:
                   make_controller(a.controller, "arbitrage", scenario, 0), a.days)
     diff = {key: float(np.max(np.abs(np.asarray(getattr(ref, key), float) - np.asarray(rec["series"][key], float))))
             for key in ("chp_kw", "mean_air_c", "min_air_c", "max_air_c", "priority")}
-    out = {"buildings": n, "hosts": a.hosts, "valves": a.valves, "confirm": a.confirm, "agent_processes": len(blocks), "agents_per_process": k_per,
+    out = {"buildings": n, "hosts": a.hosts, "valves": a.valves, "confirm": a.confirm,
+           "agent_processes": len(blocks), "agents_per_process": k_per,
            "concentrators": a.hosts, "days": a.days, "cycle_ms_median": float(np.median(cyc)),
            "cycle_ms_p99": float(np.percentile(cyc, 99)), "cycle_ms_max": float(cyc.max()), "cycles": int(cyc.size),
            "wall_s": wall, "simulated_days_per_wall_hour": a.days * 3600.0 / rec["wall_time_s"],

@@ -110,7 +110,8 @@ def run_generated(n: int, days: int, data: Path, seed: int = 0) -> dict:
     wall = time.perf_counter() - t0
     m = arm.meters
     return {"buildings": n, "pipes": len(sc.pipes), "days": days, "wall_s": wall, "x_real_time": days * 86400 / wall,
-            "us_per_step": wall / arm.sim_steps * 1e6, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "us_per_step": wall / arm.sim_steps * 1e6,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "generate_s": t_gen, "toml_roundtrip_s": t_io, "balance": arm.balance_rel_error,
             "steps_velocity_violation": m["steps_velocity_violation"], "max_velocity_ratio": m["max_velocity_ratio"],
             "steps_head_violation": m["steps_head_violation"], "max_pump_head_kpa": m["max_pump_head_kpa"], **stats}
@@ -120,9 +121,9 @@ def main_generated(a) -> None:
     if a.data is None:
         sys.exit("bench_plant: --generated needs --data (a pipe catalog with pipes beyond DN100)")
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores)")
-    print(f"{'buildings':>9} {'pipes':>6} {'trench m/bldg':>13} {'DN':>9} {'days':>4} {'wall s':>8} {'x real time':>11} "
-          f"{'us/step':>8} {'peak RSS MB':>11} {'gen s':>6} {'toml s':>6} {'v viol':>6} {'max v/vmax':>10} "
-          f"{'head kPa':>8} {'balance':>8}")
+    print(f"{'buildings':>9} {'pipes':>6} {'trench m/bldg':>13} {'DN':>9} {'days':>4} {'wall s':>8} "
+          f"{'x real time':>11} {'us/step':>8} {'peak RSS MB':>11} {'gen s':>6} {'toml s':>6} {'v viol':>6} "
+          f"{'max v/vmax':>10} {'head kPa':>8} {'balance':>8}")
     for n in a.sizes:
         r = subprocess.run([sys.executable, __file__, "--one", str(n), "--gen-days", str(a.gen_days),
                             "--data", str(a.data)], capture_output=True, text=True)
@@ -237,7 +238,8 @@ def main() -> None:
     if a.generated:
         main_generated(a)
         return
-    print(f"{'buildings':>9} {'pipes':>6} {'days':>5} {'wall s':>8} {'x real time':>12} {'us/step':>9} {'s per sim day':>13}")
+    print(f"{'buildings':>9} {'pipes':>6} {'days':>5} {'wall s':>8} {'x real time':>12} {'us/step':>9} "
+          f"{'s per sim day':>13}")
     for n, days in ((100, a.days), (1000, a.big_days), (10000, a.big_days)):
         if n > 100 and a.data is None:
             print(f"{n:>9}  (needs --data for a pipe catalog with larger pipes)")

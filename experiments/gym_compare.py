@@ -22,8 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from dhn.aggregator.controllers import (ARBITRAGE_TAU0, QUARTERS_PER_DAY, DefaultController, FqiArbitrage,
-                                    fit_arbitrage_q)
+from dhn.aggregator.controllers import (
+    ARBITRAGE_TAU0,
+    QUARTERS_PER_DAY,
+    DefaultController,
+    FqiArbitrage,
+    fit_arbitrage_q,
+)
 from dhn.aggregator.costs import quarter_cost_eur
 from dhn.aggregator.exploration import harmonic_temperature
 from dhn.aggregator.fqi import FittedQIteration
@@ -66,8 +71,10 @@ class EnvFqiAgent:
         return float(self.model.boltzmann(np.asarray(x, dtype=float)[None, :], self.tau, self.rng)[0])
 
     def observe(self, x, u_kw: float, power_kw: float, x_next) -> None:
-        self.x.append(np.asarray(x, dtype=float)); self.u.append(float(u_kw))
-        self.power_kw.append(float(power_kw)); self.x_next.append(np.asarray(x_next, dtype=float))
+        self.x.append(np.asarray(x, dtype=float))
+        self.u.append(float(u_kw))
+        self.power_kw.append(float(power_kw))
+        self.x_next.append(np.asarray(x_next, dtype=float))
 
 
 def per_day(values: list[float], days: list[int], n_days: int) -> np.ndarray:
@@ -83,8 +90,10 @@ def run_random(env: DhnArbitrageEnv, seed: int) -> dict:
     done = False
     while not done:
         obs, r, term, trunc, info = env.step(env.action_space.sample())
-        rec["cost"].append(-r); rec["viol"].append(info["violation_kh"])
-        rec["energy"].append(info["power_kw"] * 0.25); rec["day"].append(info["day"])
+        rec["cost"].append(-r)
+        rec["viol"].append(info["violation_kh"])
+        rec["energy"].append(info["power_kw"] * 0.25)
+        rec["day"].append(info["day"])
         done = term or trunc
     return rec
 
@@ -104,8 +113,10 @@ def run_fqi(env: DhnArbitrageEnv, seed: int, tau0: float = ARBITRAGE_TAU0, log=N
         u = agent.setpoint_kw(obs)
         obs_next, r, term, trunc, info = env.step(env.action_of(u))
         agent.observe(obs, info["setpoint_kw"], info["power_kw"], obs_next)
-        rec["cost"].append(-r); rec["viol"].append(info["violation_kh"])
-        rec["energy"].append(info["power_kw"] * 0.25); rec["day"].append(info["day"])
+        rec["cost"].append(-r)
+        rec["viol"].append(info["violation_kh"])
+        rec["energy"].append(info["power_kw"] * 0.25)
+        rec["day"].append(info["day"])
         obs = obs_next
         done = term or trunc
     return rec, agent

@@ -109,18 +109,22 @@ def main() -> None:
         r = inputs.row_of(day)
         warm = warm_plant(sc, inputs, r, summary["seed"])
         costs = {}
-        for name, make in (("default", lambda _p: DefaultController()),
-                           ("fqi", lambda _p: MatureGreedy(tuples, sc.chp.max_thermal_kw, summary["seed"], r, lam_all))):
+        def mature(_p, r=r):
+            return MatureGreedy(tuples, sc.chp.max_thermal_kw, summary["seed"], r, lam_all)
+
+        for name, make in (("default", lambda _p: DefaultController()), ("fqi", mature)):
             costs[name], arm, _ = replay_day(warm, make, r, lam_all, a.settle)
             costs[name + "_violation_kh"] = float(arm.violation_kh.sum())
         rows.append({"day": d, "date": day.isoformat(), "mean_outdoor_c": daily[d]["mean_outdoor_c"], **costs})
-        print(f"{day}  {daily[d]['mean_outdoor_c']:5.1f} C  default {costs['default']:7.1f}  fqi {costs['fqi']:7.1f} EUR"
+        print(f"{day}  {daily[d]['mean_outdoor_c']:5.1f} C  default {costs['default']:7.1f}  "
+              f"fqi {costs['fqi']:7.1f} EUR"
               f"  ({100 * (1 - costs['fqi'] / costs['default']):5.1f} %)")
     tot_d = sum(r["default"] for r in rows)
     tot_f = sum(r["fqi"] for r in rows)
     out = {"days": rows, "default_eur": tot_d, "fqi_eur": tot_f, "reduction_pct": 100 * (1 - tot_f / tot_d)}
     out["settle"] = a.settle
-    (a.run_dir / ("replay_coldest_settle.json" if a.settle else "replay_coldest.json")).write_text(json.dumps(out, indent=1))
+    out_path = a.run_dir / ("replay_coldest_settle.json" if a.settle else "replay_coldest.json")
+    out_path.write_text(json.dumps(out, indent=1))
     print(f"coldest {len(rows)} days: default {tot_d:.0f} EUR, mature greedy FQI {tot_f:.0f} EUR, "
           f"reduction {out['reduction_pct']:.1f} %")
 

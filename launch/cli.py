@@ -79,7 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
     g = sw.add_mutually_exclusive_group()
     g.add_argument("--router", default=None, help="join the zenoh router at ENDPOINT")
     g.add_argument("--listen", default="tcp/127.0.0.1:7447", help="start a router listening here")
-    sw.add_argument("--realtime", type=float, default=0.0, help="simulated seconds per wall second (0: as fast as possible)")
+    sw.add_argument("--realtime", type=float, default=0.0,
+                    help="simulated seconds per wall second (0: as fast as possible)")
     sw.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
                     help="continue the swarm run recorded in RUN_DIR (its options come from RUN_DIR/run.json)")
     sw.add_argument("--prefix", default="dhn", help="key-expression prefix")
@@ -95,7 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "the award either way; fewer messages)")
     sw.add_argument("--spawn", choices=("fork", "exec"), default="fork",
                     help="agent processes forked from one supervisor (fast start) or one interpreter each")
-    sw.add_argument("--bid-timeout", type=float, default=5.0, help="aggregator's longest wait for a live agent's bid, s")
+    sw.add_argument("--bid-timeout", type=float, default=5.0,
+                    help="aggregator's longest wait for a live agent's bid, s")
     sw.add_argument("--agent-timeout", type=float, default=5.0, help="plant's longest wait for a valve command, s")
     sw.add_argument("--start-timeout", type=float, default=300.0, help="longest wait for every agent to join, s")
     sw.add_argument("--timeout", type=float, default=None, help="give up after this many wall seconds")
@@ -104,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a local router without authentication and access control (default: per-run credentials)")
     sw.add_argument("--zenoh-config", action="append", default=None, metavar="[ROLE=]FILE",
                     help="with --router: zenoh config (credentials, TLS) of every process, or of ROLE (plant, "
-                         "aggregator, agents; '{j}' in an agents FILE: the process index); repeatable (docs/SECURITY.md)")
+                         "aggregator, agents; '{j}' in an agents FILE: the process index); "
+                         "repeatable (docs/SECURITY.md)")
     mo = sub.add_parser("monitor", help="attach to a running swarm")
     mo.add_argument("--connect", default=None, help="the swarm's router (required unless --run)")
     mo.add_argument("--once", action="store_true")

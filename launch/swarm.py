@@ -225,13 +225,15 @@ def user_zenoh_configs(opt: SwarmOptions, n_proc: int) -> ZenohConfigs:
     if not roles:
         return ZenohConfigs("none", agents=[None] * n_proc)
     if opt.router is None:
-        raise InputError("--zenoh-config: only with --router (a local swarm makes its own credentials; --no-auth: none)")
+        raise InputError("--zenoh-config: only with --router "
+                         "(a local swarm makes its own credentials; --no-auth: none)")
     bad = [r for r in roles if r and r not in ZENOH_ROLES]
     if bad:
         raise InputError(f"--zenoh-config: unknown role {bad[0]!r} (expected {', '.join(ZENOH_ROLES)})")
     base = roles.get("")
     pattern = roles.get("agents", base)
-    c = ZenohConfigs("user", agents=[None if pattern is None else pattern.replace("{j}", str(j)) for j in range(n_proc)],
+    agents = [None if pattern is None else pattern.replace("{j}", str(j)) for j in range(n_proc)]
+    c = ZenohConfigs("user", agents=agents,
                      agents_pattern=pattern, plant=roles.get("plant", base), aggregator=roles.get("aggregator", base))
     for f in {c.plant, c.aggregator, *c.agents} - {None}:
         try:
@@ -271,8 +273,8 @@ def concentrator_groups(n_buildings: int, opt: SwarmOptions) -> list[tuple[str, 
 def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = False) -> tuple[dict, dict, dict]:
     """Run the swarm arm (or continue it from its folder's records); returns (plant records, aggregator
     records, info)."""
-    from dhn.bus.session import wait_listening
     from dhn.bus.security import agent_ids, format_ids
+    from dhn.bus.session import wait_listening
     from dhn.plant_sim.checkpoint import latest_step
     py = sys.executable
     k = opt.agents_per_process
@@ -470,10 +472,10 @@ def swarm(cfg, opt: SwarmOptions, resume: bool = False) -> dict:
 
     from dhn.aggregator.controllers import QUARTERS_PER_DAY
     from dhn.aggregator.costs import thermal_price_eur_mwh
-    from dhn.progress import Progress
     from dhn.launch.inprocess import ArmResult
     from dhn.launch.simulate import InputError, arm_names, make_controller, prepare, run_summary, simulate_arm
     from dhn.launch.summary import daily_rows, write_run
+    from dhn.progress import Progress
 
     t0 = time.monotonic()
     if opt.agents_per_process < 1:
@@ -596,8 +598,8 @@ def load_run_file(run_dir: Path, progress: bool):
 
 
 def cmd_swarm(a) -> int:
-    from dhn.launch.simulate import InputError, RunConfig
     from dhn.launch.cli import _peak_policy, _run_physics
+    from dhn.launch.simulate import InputError, RunConfig
     if a.resume is not None:
         try:
             cfg, opt = load_run_file(a.resume, progress=not a.quiet)

@@ -68,9 +68,9 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from dhn.physics import DESIGN_OUTDOOR_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3, WATER_KIN_VISCOSITY_M2_S
-from dhn.substation import HEATING_CURVE_DESIGN_C, SUBSTATION_MAX_FLOW_KG_S, SUBSTATION_OVERSIZE, open_flow_kg_s
 from dhn.plant_sim.buildings import STANDARD_BUILDING, sample_buildings
 from dhn.plant_sim.scenario import Chp, PipeType, ScenarioError, design_flow_kg_s, size_pipe
+from dhn.substation import HEATING_CURVE_DESIGN_C, SUBSTATION_MAX_FLOW_KG_S, SUBSTATION_OVERSIZE, open_flow_kg_s
 
 CHP_KW_PER_BUILDING = 11.0
 """Thermal capacity of the CHP per building, kW (the paper's 1100 kW for 100; as paper_scenario_doc)."""
@@ -329,7 +329,8 @@ def _fit_pump_head(kinds: list, parent: np.ndarray, length: np.ndarray, flow: np
         saved[idx[path] == len(ladder) - 1] = -1.0
         best = int(np.argmax(saved))
         if saved[best] <= 0.0:
-            raise ScenarioError(f"pipe catalog: the design flows need {(head[crit] / 1000 + SUBSTATION_MIN_DP_KPA):.0f} "
+            need_kpa = head[crit] / 1000 + SUBSTATION_MIN_DP_KPA
+            raise ScenarioError(f"pipe catalog: the design flows need {need_kpa:.0f} "
                                 f"kPa of pump head even with the largest pipes (limit {PUMP_MAX_HEAD_KPA:.0f} kPa)")
         k = int(path[best])
         new = idx[k] + 1

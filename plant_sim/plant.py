@@ -11,13 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
 from dhn.bus.readings import Readings
-from dhn.substation import open_flow_kg_s
+from dhn.clock import QUARTER_S, QUARTERS_PER_DAY
+from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
 from dhn.plant_sim import kernel
 from dhn.plant_sim.buildings import BuildingArrays, infiltration_factor, internal_gains_w, sample_buildings
 from dhn.plant_sim.scenario import Scenario
-from dhn.clock import QUARTER_S, QUARTERS_PER_DAY
+from dhn.substation import open_flow_kg_s
 
 INITIAL_RETURN_C = 35.0
 EMITTER_RADIANT_FRACTION = 0.0
@@ -152,8 +152,10 @@ class Plant:
         self._sig_t = np.zeros((self.n_nodes, kernel.SUPPLY_PIECES))
         self.node_supply_c = np.full(self.n_nodes, sc.chp.supply_temp_c)
         self.node_return_c = np.full(self.n_nodes, INITIAL_RETURN_C)
-        self._node_mass = np.zeros(self.n_nodes); self._node_heat = np.zeros(self.n_nodes)
-        self._node_load = np.zeros(self.n_nodes); self._head = np.zeros(self.n_nodes)
+        self._node_mass = np.zeros(self.n_nodes)
+        self._node_heat = np.zeros(self.n_nodes)
+        self._node_load = np.zeros(self.n_nodes)
+        self._head = np.zeros(self.n_nodes)
         self.pipe_flow = np.zeros(npipe)
         rng = np.random.default_rng(seed + 1)
         t_out0 = float(self.inputs.outdoor_c[self.start_row])

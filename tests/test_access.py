@@ -304,7 +304,7 @@ def test_swarm_under_attack_gives_the_same_run_as_simulate(tmp_path):
                                 stats["join_buildings_given"] += len(decode(r.ok.payload, "join_reply")["buildings"])
                         stats["join_hijacks"] += 1
                 with new_step:
-                    new_step.wait_for(lambda: stop.is_set() or (steps and steps[-1] > done), 0.5)
+                    new_step.wait_for(lambda done=done: stop.is_set() or (steps and steps[-1] > done), 0.5)
                     k = steps[-1] if steps else -1
                 if k <= done:
                     continue

@@ -51,8 +51,8 @@ def _plant(n_buildings=2, days=1):
 
 
 def test_a_building_held_in_the_band_never_beats_the_bound():
-    """Thermostats on [19.8, 20.2] keep the air inside [19.5, 20.5] (the network delays the heat); their heat, priced and with the stored
-    heat at the end credited like the bound's, costs at least the strict bound's."""
+    """Thermostats on [19.8, 20.2] keep the air inside [19.5, 20.5] (the network delays the heat); their heat,
+    priced and with the stored heat at the end credited like the bound's, costs at least the strict bound's."""
     from dhn.agents.thermostat import Hysteresis
     plant, inputs, sc, row = _plant()
     th = Hysteresis(plant.air_c, 19.8, 20.2)

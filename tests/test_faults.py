@@ -29,8 +29,22 @@ import numpy as np
 import pytest
 
 from dhn.bus.session import free_tcp_port, wait_listening
-from tests.faults_util import (NetNs, NetNsUnavailable, Observer, Procs, agent_args, kill9, load, marker,
-                               netns_unavailable, run_args, spans, start_core, wait_gone, went_away)
+from tests.faults_util import (
+    NetNs,
+    NetNsUnavailable,
+    Observer,
+    Procs,
+    agent_args,
+    kill9,
+    load,
+    marker,
+    netns_unavailable,
+    run_args,
+    spans,
+    start_core,
+    wait_gone,
+    went_away,
+)
 
 N = 20                       # buildings (and agents) of every fault run
 REALTIME_CUT = 1440.0       # the network-cut run: 24 dispatch steps per wall second (a day in 60 s)
@@ -225,7 +239,7 @@ def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
     with obs.lock:
         clear_ks = sorted(obs.clearings)
         modes = {}
-        for (k, i), m in obs.valves.items():
+        for (k, _i), m in obs.valves.items():
             modes.setdefault(k, set()).add(m)
     # the outage: steps the plant stepped without a clearing, all in one stretch after the kill
     gaps = [(a, b) for a, b in zip(clear_ks, clear_ks[1:]) if b > a + 1]
@@ -311,7 +325,8 @@ def test_agents_cut_off_in_a_network_namespace_fall_back_and_reconnect(tmp_path)
                 time.sleep(down_s)
                 ns.restore()
                 t_restore, e_restore, k_restore = time.monotonic(), time.time(), obs.last_k
-                t_back = obs.wait(lambda: back_on_market(k_restore) and set(cut_off) <= obs.agents_alive(),
+                t_back = obs.wait(lambda k_restore=k_restore: back_on_market(k_restore)
+                                  and set(cut_off) <= obs.agents_alive(),
                                   60, f"the cut-off agents back on the market after the {name} cut")
                 cuts.append({"name": name, "k_cut": k_cut, "t_cut": t_cut, "e_cut": e_cut, "t_restore": t_restore,
                              "e_restore": e_restore, "k_restore": k_restore, "t_back": t_back, "k_back": obs.last_k})

@@ -94,7 +94,8 @@ def test_toy_q_values_close_to_dp(toy_fits, strategy):
     q = m.q_values(states)
     assert q.shape == (states.shape[0], 2)
     q_true = np.array(
-        [[c + V[t + 1, s2] for s2, c in (toy_step(t, s, u) for u in (0, 1))] for t in range(H) for s in range(S_MAX + 1)]
+        [[c + V[t + 1, s2] for s2, c in (toy_step(t, s, u) for u in (0, 1))]
+         for t in range(H) for s in range(S_MAX + 1)]
     )
     assert np.max(np.abs(q.min(axis=1) - q_true.min(axis=1))) < 2.0
 
@@ -281,7 +282,7 @@ def test_terminal_mid_episode_and_default_end_of_horizon(strategy):
     # time feature column 0, horizon 4; a second feature z: z = 1 means the
     # episode ends after this step (explicit terminal) at t = 1.
     rows, us, cs, nxt, term = [], [], [], [], []
-    for rep in range(4):
+    for _rep in range(4):
         for t in range(4):
             for z in (0.0, 1.0):
                 for u in (0.0, 1.0):

@@ -102,8 +102,11 @@ def test_one_day_through_env_equals_run_arm_replay():
     while not done:
         a = env.action_space.sample()
         obs, r, term, trunc, info = env.step(a)
-        setpoints.append(env.setpoint_of(a)); rewards.append(r); powers.append(info["power_kw"])
-        viols.append(info["violation_kh"]); xs.append(obs)
+        setpoints.append(env.setpoint_of(a))
+        rewards.append(r)
+        powers.append(info["power_kw"])
+        viols.append(info["violation_kh"])
+        xs.append(obs)
         done = term or trunc
     assert len(rewards) == QUARTERS_PER_DAY and trunc
     with pytest.raises(RuntimeError):
