@@ -31,7 +31,7 @@ class BidCurve:
         return float(self.levels[j])
 
     @classmethod
-    def step(cls, corner_priority: float, flow_kg_s: float) -> "BidCurve":
+    def step(cls, corner_priority: float, flow_kg_s: float) -> BidCurve:
         """The TCL bid: flow_kg_s below the corner priority, nothing at and above it."""
         return cls((float(corner_priority),), (float(flow_kg_s), 0.0))
 

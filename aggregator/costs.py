@@ -7,8 +7,8 @@ Arbitrage cost of a quarter: P_T lambda_t dt. Peak-shaving cost of a day: max 15
 from __future__ import annotations
 
 import numpy as np
-from dhn.clock import QUARTER_H
 
+from dhn.clock import QUARTER_H
 
 
 def thermal_price_eur_mwh(price_eur_mwh, gas_eur_mwh: float = 38.6, eta: float = 0.97, phi: float = 0.93):

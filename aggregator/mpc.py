@@ -51,9 +51,9 @@ from scipy.optimize import linprog
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext
 from dhn.aggregator.costs import QUARTER_H, thermal_price_eur_mwh
 from dhn.aggregator.state import MEASURED_FEATURES
+from dhn.clock import QUARTER_S
 from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
 from dhn.plant_sim.buildings import infiltration_factor, internal_gains_w
-from dhn.clock import QUARTER_S
 
 AIR, ENV, HEAT = 0, 1, 2
 DEFAULT_BAND_C = (COMFORT_MIN_C, COMFORT_MAX_C)
@@ -206,7 +206,7 @@ class MpcController:
         self._loss = 0.0
 
     @classmethod
-    def for_plant(cls, plant, inputs, read_plant_state: bool = True, **kw) -> "MpcController":
+    def for_plant(cls, plant, inputs, read_plant_state: bool = True, **kw) -> MpcController:
         """The yardstick for this freshly built plant, with perfect knowledge of its parameters and of
         `inputs`; `read_plant_state=False` estimates the unmeasured states instead of reading them."""
         chp = plant.scenario.chp

@@ -9,8 +9,8 @@ trajectory for the same inputs. Light: standard library only (agent processes ma
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 QUARTER_S: float = 900.0
 """Length of a control step (the quarter-hour of the paper and of the day-ahead prices), s."""
@@ -35,7 +35,7 @@ class DispatchClock:
     plant_per_quarter: int
 
     @classmethod
-    def of(cls, plant_dt_s: float, dispatch_dt_s: float) -> "DispatchClock":
+    def of(cls, plant_dt_s: float, dispatch_dt_s: float) -> DispatchClock:
         """The clock of a plant step and a dispatch interval; ValueError unless they divide the quarter."""
         ppd = int(round(dispatch_dt_s / plant_dt_s))
         if ppd < 1 or abs(ppd * plant_dt_s - dispatch_dt_s) > 1e-9:

@@ -70,16 +70,15 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from dhn.aggregator.controllers import (QUARTERS_PER_DAY, DefaultController, FqiArbitrage, Transitions,  # noqa: E402
-                                    fit_arbitrage_q)
+from dhn.aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage, Transitions, fit_arbitrage_q  # noqa: E402
 from dhn.aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa: E402
 from dhn.aggregator.exploration import harmonic_temperature  # noqa: E402
 from dhn.aggregator.state import ARBITRAGE_FEATURES, MEASURED_FEATURES, feature_columns  # noqa: E402
-from dhn.progress import Progress  # noqa: E402
 from dhn.launch import simulate as sim  # noqa: E402
 from dhn.launch.inprocess import run_arm  # noqa: E402
 from dhn.launch.summary import daily_rows  # noqa: E402
 from dhn.plant_sim.plant import Plant  # noqa: E402
+from dhn.progress import Progress  # noqa: E402
 
 
 class VariantFqi(FqiArbitrage):

@@ -13,9 +13,9 @@ import numpy as np
 from dhn.agents.pool import AgentPool
 from dhn.aggregator.logic import AggregatorLogic
 from dhn.clock import QUARTERS_PER_DAY, DispatchClock, run_quarter
-from dhn.progress import Progress
 from dhn.plant_sim.plant import Plant
 from dhn.plant_sim.recorder import QuarterRecorder, band_of
+from dhn.progress import Progress
 
 
 @dataclass

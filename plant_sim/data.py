@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from dhn.plant_sim import price_model, solar
 from dhn.clock import QUARTER_S, QUARTERS_PER_DAY
+from dhn.plant_sim import price_model, solar
 
 FloatArray = NDArray[np.float64]
 

@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from dhn.physics import DESIGN_OUTDOOR_C, WATER_CP_J_KG_K, WATER_DENSITY_KG_M3
-from dhn.substation import HEATING_CURVE_DESIGN_C, open_flow_kg_s
 from dhn.plant_sim.buildings import HEATING_SYSTEMS, STANDARD_BUILDING, BuildingType, design_heat_kw, with_heating
+from dhn.substation import HEATING_CURVE_DESIGN_C, open_flow_kg_s
 
 DEFAULT_SCENARIO_PATH = Path(__file__).with_name("default_data") / "paper_100.toml"
 

@@ -277,10 +277,10 @@ class NetNs:
         self.host_ip, self.ns_ip = f"10.{a}.{c}.{d + 1}", f"10.{a}.{c}.{d + 2}"
         self.created = False
 
-    def __enter__(self) -> "NetNs":
+    def __enter__(self) -> NetNs:
         return self if self.created else self.open()
 
-    def open(self) -> "NetNs":
+    def open(self) -> NetNs:
         """Create the namespace, the veth pair and the addresses (NetNsUnavailable: no namespace here)."""
         r = _ip("netns", "add", self.name, check=False)
         if r.returncode != 0:
@@ -329,7 +329,7 @@ class NetNs:
         self.created = False
 
     @staticmethod
-    def leftovers(ns: "NetNs") -> list[str]:
+    def leftovers(ns: NetNs) -> list[str]:
         """Names of this namespace / veth still present (empty after close)."""
         left = []
         if ns.name in _ip("netns", "list").stdout.split():

@@ -8,8 +8,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
-from dhn.agents.pool import AgentPool  # noqa: E402
 from air_excursions import excursions  # noqa: E402
+
+from dhn.agents.pool import AgentPool  # noqa: E402
 from dhn.plant_sim.catalog import load_data_and_scenario  # noqa: E402
 from dhn.plant_sim.plant import Plant  # noqa: E402
 

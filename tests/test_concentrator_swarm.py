@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from dhn.aggregator.concentrator_node import StepBids
-from dhn.bus.session import free_tcp_port, wait_listening
 from dhn.bus.security import parse_ids
+from dhn.bus.session import free_tcp_port, wait_listening
 from dhn.records import AGGREGATOR_RESULT, PLANT_RESULT, read_record
 from tests.test_swarm import REPO, _marker, _wait_gone
 

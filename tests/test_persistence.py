@@ -18,8 +18,7 @@ from dhn.bus.keys import Keys
 from dhn.bus.messages import decode
 from dhn.bus.session import open_session
 from tests.test_access import _find_monitor_config
-from tests.test_swarm import (REPO, _cmdline, _marker, _procs_with, _simulate, _swarm_cmd, _wait_gone,
-                              assert_same_daily)
+from tests.test_swarm import REPO, _cmdline, _marker, _procs_with, _simulate, _swarm_cmd, _wait_gone, assert_same_daily
 
 
 def _logic(controller="fqi", days=2):

@@ -8,8 +8,14 @@ import pytest
 
 from dhn.aggregator.logic import AggregatorLogic
 from dhn.aggregator.mpc import MpcController
-from dhn.aggregator.state import (ARBITRAGE_FEATURES, FLOW_DRIVEN_FEATURES, MEASURED_FEATURES, History, arbitrage_state,
-                              feature_columns)
+from dhn.aggregator.state import (
+    ARBITRAGE_FEATURES,
+    FLOW_DRIVEN_FEATURES,
+    MEASURED_FEATURES,
+    History,
+    arbitrage_state,
+    feature_columns,
+)
 from dhn.bus.readings import Readings
 from dhn.launch.simulate import RunConfig, simulate
 from dhn.plant_sim.data import load_inputs
