@@ -22,8 +22,8 @@ def _run(tmp_path, name, **kw):
 
 
 def test_fqi_run_is_deterministic_and_follows_the_contract(tmp_path):
-    a = _run(tmp_path, "a", seed=3)
-    b = _run(tmp_path, "b", seed=3)
+    a = _run(tmp_path, "a", seed=3, buildings=20)
+    b = _run(tmp_path, "b", seed=3, buildings=20)
     assert SUMMARY_KEYS <= set(a)
     assert a["mode"] == "inprocess" and a["agent_processes"] == 0 and a["control_dt_s"] == 900
     assert a["daily"] == b["daily"]
@@ -48,7 +48,18 @@ def test_another_seed_gives_other_buildings(tmp_path):
 
 
 def test_peak_run_records_one_tuple_per_day(tmp_path):
-    s = _run(tmp_path, "p", objective="peak", days=3)
+    """The paper's form (--peak-policy daily): one transition per day, its cost the day's peak."""
+    s = _run(tmp_path, "p", objective="peak", days=3, peak_policy="daily", buildings=10)
     t = np.load(tmp_path / "p" / "tuples.npz")
     assert t["x"].shape == (3, 2) and list(t["day"]) == [0, 1, 2]
     assert np.allclose(t["c"], [d["peak_kw"] for d in s["daily"]])
+
+
+def test_quarter_peak_run_records_one_tuple_per_quarter_whose_costs_sum_to_the_peak(tmp_path):
+    """The quarter-hour form (the default): one transition per quarter; a day's costs add up to its peak."""
+    s = _run(tmp_path, "q", objective="peak", days=2, buildings=10)
+    assert s["peak_policy"] == "quarter"
+    t = np.load(tmp_path / "q" / "tuples.npz")
+    assert t["u"].shape == (2 * 96,) and list(np.unique(t["day"])) == [0, 1]
+    for d in s["daily"]:
+        assert np.isclose(t["c"][t["day"] == d["day"]].sum(), d["peak_kw"], rtol=1e-9)
