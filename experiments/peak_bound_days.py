@@ -43,7 +43,8 @@ def main() -> int:
     peaks = np.r_[np.full(f, np.nan), tail]
     default_peak = np.asarray(base.chp_kw, float).reshape(a.days, 96).max(axis=1)
     doc = {"schema": 1, "seed": a.seed, "start": a.start.isoformat(), "days": a.days,
-           "bound_peak_kw": [None if np.isnan(p) else float(p) for p in peaks], "default_peak_kw": [float(p) for p in default_peak],
+           "bound_peak_kw": [None if np.isnan(p) else float(p) for p in peaks],
+           "default_peak_kw": [float(p) for p in default_peak],
            "solve_s": solve_s, "default_s": t_default}
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(doc))

@@ -61,7 +61,8 @@ def main() -> int:
     for ratio in a.ratios:
         r = run_arm(Plant(scenario, inputs, row, seed=0), DailyDemandOracle(ratio, mean_kw), a.days)
         pk = np.asarray(r.chp_kw).reshape(a.days, 96).max(1)
-        print(f"ratio {ratio:4.2f}: mean daily peak {pk.mean():5.0f} kW, {100 * (1 - pk.mean() / peak_kw.mean()):5.1f} % "
+        cut = 100 * (1 - pk.mean() / peak_kw.mean())
+        print(f"ratio {ratio:4.2f}: mean daily peak {pk.mean():5.0f} kW, {cut:5.1f} % "
               f"below default, comfort violation {np.sum(r.violation_kh) / a.days:5.1f} K h/day", flush=True)
     return 0
 

@@ -43,8 +43,10 @@ def main() -> int:
     ck = np.asarray(arm.violation_kh).reshape(a.days, 96).sum(1)
     blocks = [round(100 * (1 - pk[i:i + 10].mean() / pb[i:i + 10].mean()), 1) for i in range(0, a.days, 10)]
     print(json.dumps({"settings": kw, "days": a.days, "blocks_pct": blocks,
-                      "comfort_kh_day_last10": float(ck[-10:].mean()), "default_comfort_kh_day_last10": float(cb[-10:].mean()),
-                      "end_of_day_air_c_last10": float(np.asarray(arm.mean_air_c).reshape(a.days, 96)[-10:, -1].mean())}))
+                      "comfort_kh_day_last10": float(ck[-10:].mean()),
+                      "default_comfort_kh_day_last10": float(cb[-10:].mean()),
+                      "end_of_day_air_c_last10":
+                          float(np.asarray(arm.mean_air_c).reshape(a.days, 96)[-10:, -1].mean())}))
     return 0
 
 

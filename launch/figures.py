@@ -15,11 +15,12 @@ import matplotlib
 matplotlib.use("Agg")  # headless; no-op when pyplot was never imported
 import matplotlib.dates as mdates  # noqa: E402
 import numpy as np  # noqa: E402
-from dhn.clock import QUARTERS_PER_DAY
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
+
+from dhn.clock import QUARTERS_PER_DAY
 
 Q_H = 0.25
 BAND = (19.5, 20.5)
@@ -136,15 +137,19 @@ def frontier(run) -> Figure | None:
     n = max((run.buildings or 1) * (w[1] - w[0]), 1)
     fig = new_figure((8.5, 5.5))
     ax = fig.subplots()
-    pts = sorted((f["kh"] / n, f["cost_eur"]) for f in fr)
+    # the frontier: the comfort-price sweep, plus the bound solved at each arm's own comfort (the same LP)
+    pts = sorted([(f["kh"] / n, f["cost_eur"]) for f in fr]
+                 + [(a["kh_per_building_day"], a["matched_bound_cost_eur"]) for k, a in arms.items()
+                    if k != "bound" and a.get("matched_bound_cost_eur") is not None])
     ax.plot([p[0] for p in pts], [p[1] for p in pts], "-o", color="k", lw=1.5, ms=4,
             label="bound: least cost at that comfort (perfect foresight, each building's own model)")
     for name, a in arms.items():
         if name == "bound":
             continue
         share = a.get("share")
+        text = f": {100 * share:.0f} % of its bound's saving" if share is not None else ""
         ax.scatter([a["kh_per_building_day"]], [a["cost_eur"]], s=70, color=arm_color(name), zorder=3,
-                   label=f"{arm_label(name)}" + (f": {100 * share:.0f} % of its bound's saving" if share is not None else ""))
+                   label=f"{arm_label(name)}{text}")
     rp = b.get("replay")
     if rp:
         ax.scatter([rp["kh"] / n], [rp["cost_eur"]], marker="x", s=70, color="k", zorder=3,
@@ -373,7 +378,8 @@ def power_snapshot(run, day: int, arms: list[str]) -> Figure:
         ax2.plot(x, y, drawstyle="steps-post", color=arm_color(a), lw=1.6 if a == "fqi" else 1.2,
                  label=arm_label(a))
         if lam is not None and len(lam) >= q0 + QUARTERS_PER_DAY:
-            costs.append(f"{a}: {np.sum(p[q0:q0 + QUARTERS_PER_DAY] / 1000 * lam[q0:q0 + QUARTERS_PER_DAY] * Q_H):.0f} €")
+            day = slice(q0, q0 + QUARTERS_PER_DAY)
+            costs.append(f"{a}: {np.sum(p[day] / 1000 * lam[day] * Q_H):.0f} €")
     if costs:
         ax2.text(0.01, 0.97, "day cost  " + "   ".join(costs), transform=ax2.transAxes, va="top", fontsize=9,
                  bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))

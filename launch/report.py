@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from dhn.clock import QUARTERS_PER_DAY
 
 EXIT_BAD_INPUT = 2
@@ -171,7 +172,8 @@ class RunData:
         if p is None or lam is None or len(lam) < len(p):
             return None
         n = len(p) // QUARTERS_PER_DAY
-        return np.sum((p[:n * QUARTERS_PER_DAY] / 1000.0 * lam[:n * QUARTERS_PER_DAY] * Q_H).reshape(n, QUARTERS_PER_DAY), axis=1)
+        nq = n * QUARTERS_PER_DAY
+        return np.sum((p[:nq] / 1000.0 * lam[:nq] * Q_H).reshape(n, QUARTERS_PER_DAY), axis=1)
 
     @property
     def main_arm(self) -> str:
@@ -561,7 +563,8 @@ def render_report(run_dir: Path, day: int | None = None, out=None, err=None) -> 
     try:
         from dhn.launch import figures as F
     except ImportError as e:
-        raise ReportInputError(f"dhn report draws with matplotlib: pip install 'dhn-tcl-control[figures]' ({e})") from None
+        raise ReportInputError(f"dhn report draws with matplotlib: pip install 'dhn-tcl-control[figures]' "
+                               f"({e})") from None
 
     run = load_run(Path(run_dir))
     figdir = run.run_dir / "figures"
