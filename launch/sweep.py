@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dhn.launch.simulate import InputError
+from dhn.launch.summary import _atomic_write
 
 log = logging.getLogger("dhn.sweep")
 
@@ -274,13 +275,6 @@ def run_cell(argv: list[str]) -> dict:
 
 
 # ------------------------------------------------------------------ the run folder
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def cell_dir(out: Path, cell: Cell) -> Path:

@@ -21,7 +21,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 import urllib.error
 import urllib.request
@@ -153,23 +152,11 @@ def test_live_dashboard_matches_monitor_once_and_marks_a_killed_agent(browser, t
                               str(tmp_path / "swarm")], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                              text=True)
     lines: list[str] = []
-    found: list[Path] = []
-    ready = threading.Event()
-
-    def read():
-        for line in swarm.stderr:
-            lines.append(line)
-            if "--zenoh-config" in line and not found:
-                found.append(Path(line.rsplit("--zenoh-config", 1)[1].strip()))
-                ready.set()
-        ready.set()
-    threading.Thread(target=read, daemon=True).start()
     web = workdir = None
     errors: list[str] = []
     try:
-        ready.wait(120)
-        assert found, "".join(lines)[-3000:]
-        mon_cfg = found[0]
+        from tests.test_access import _find_monitor_config
+        mon_cfg = _find_monitor_config(swarm, lines, timeout_s=120)
         workdir = mon_cfg.parent.parent                 # the run's private folder (its logs: --keep-logs)
         mon = ["--connect", ep, "--prefix", prefix, "--zenoh-config", str(mon_cfg)]
         web, port, url = _web(*mon)
