@@ -28,7 +28,6 @@ from pathlib import Path
 
 from dhn.bus.session import ZENOH_CONFIG_ENV
 
-REPO = Path(__file__).resolve().parents[1]
 log = logging.getLogger("dhn.swarm")
 
 
@@ -82,7 +81,7 @@ class ProcessSet:
         logf = open(self.workdir / f"{name}.log", "ab" if append else "wb")
         p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT,
                              env={**self.env, **env} if env else self.env,
-                             cwd=str(REPO), start_new_session=True, preexec_fn=_pdeathsig)
+                             cwd=str(self.workdir), start_new_session=True, preexec_fn=_pdeathsig)
         self.procs.append((name, p, logf))
         return p
 
@@ -169,7 +168,8 @@ def child_env() -> dict:
     env.setdefault("ZENOH_RUNTIME", SINGLE_THREAD_RUNTIME)
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     env["PYTHONUNBUFFERED"] = "1"
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    # no PYTHONPATH of our own and no repository cwd: a child imports the installed `dhn` package only, so a
+    # top-level folder of the checkout (agents/, launch/) can never shadow another package of the same name
     return env
 
 
