@@ -29,7 +29,8 @@ def constant_inputs(days: int, outdoor_c: float, wind_m_s: float = 4.0, ground_c
 
 
 # Modules whose tests start swarms of OS processes, zenoh routers, browsers or a Ray cluster, or share one
-# learner run (test_report): each takes tens of seconds. They are `slow`, so `pytest -m "not slow"` is the quick loop; CI runs everything.
+# learner run (test_report): each takes tens of seconds. They are `slow`, so `pytest -m "not slow"` is the
+# quick loop; CI runs everything.
 PROCESS_MODULES = {"test_swarm", "test_faults", "test_persistence", "test_concentrator_swarm", "test_access",
                    "test_web", "test_sweep", "test_readme", "test_fuzz", "test_report"}
 # single tests over about 10 s elsewhere
