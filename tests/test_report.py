@@ -40,9 +40,9 @@ def runs(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("runs")
     start = dt.date(2014, 1, 1)
     cfgs = {
-        "arb": RunConfig(controller="fqi", objective="arbitrage", days=3, start=start, out=root / "arb",
+        "arb": RunConfig(controller="fqi", objective="arbitrage", days=3, start=start, out=root / "arb", buildings=20,
                          progress=False, mpc=HAS_MPC),
-        "peak": RunConfig(controller="fqi", objective="peak", days=3, start=start, out=root / "peak",
+        "peak": RunConfig(controller="fqi", objective="peak", days=3, start=start, out=root / "peak", buildings=20,
                           progress=False),
         "rnd": RunConfig(controller="random", objective="arbitrage", days=1, start=start, out=root / "rnd",
                          progress=False),
