@@ -4,13 +4,14 @@ Usage: python bench/bench_plant.py [--data ../shared/data/belgium-2014] [--days 
 Prints wall time, simulated days per wall second, x real time and the per-step cost; the 100-building
 figure is for the full `--days`, the larger clusters run `--big-days` days (pipes re-sized from the catalog).
 
-       python bench/bench_plant.py --data ../shared/data/belgium-2014 --before /work/base [--repeat 3]
+       python bench/bench_plant.py --data ../shared/data/belgium-2014 --before ../base-checkout [--repeat 3]
 Before and after in one run: every size runs in its own child process, alternately with this checkout's
 plant and with the plant of the checkout at --before (an older tree: its top-level `plant_sim`, `agents`
 modules, or `dhn.*` in a newer one), `--repeat` times each; prints each run, the fastest of each code and
 after / before. On a shared machine the fastest of several alternating runs is the fair figure.
 
-       python bench/bench_plant.py --data ../shared/data/belgium-2014 --before /work/base --interleave [--repeat 15]
+       python bench/bench_plant.py --data ../shared/data/belgium-2014 --before ../base-checkout \
+           --interleave [--repeat 15]
 Both plants in one process (the older checkout's top-level modules beside `dhn.*`), each warmed up for a day
 of the thermostats, then stepped alternately in blocks of 100 steps, `--repeat` blocks each: the fastest block
 of each, so that both see the same load of the machine.

@@ -15,10 +15,12 @@ from types import SimpleNamespace
 
 import numpy as np
 
+REAL_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "belgium-2014"
+"""The Belgian 2014 data beside the checkout (--data default)."""
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=Path("/work/shared/data/belgium-2014"))
+    ap.add_argument("--data", type=Path, default=REAL_DATA)
     ap.add_argument("--start", type=dt.date.fromisoformat, default=dt.date(2014, 1, 1))
     ap.add_argument("--days", type=int, default=80)
     ap.add_argument("--seed", type=int, default=0)

@@ -25,6 +25,10 @@ import numpy as np
 log = logging.getLogger("peak_runs")
 
 
+
+REAL_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "belgium-2014"
+"""The Belgian 2014 data beside the checkout (--data default)."""
+
 def run_seed(data: Path, start: dt.date, days: int, seed: int, forms: list[str], root: Path) -> None:
     from dhn.aggregator.controllers import QUARTERS_PER_DAY
     from dhn.aggregator.costs import thermal_price_eur_mwh
@@ -98,7 +102,7 @@ def measures(run: Path, last: int = 30) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cmd", choices=("run", "summarize"))
-    ap.add_argument("--data", type=Path, default=Path("/work/shared/data/belgium-2014"))
+    ap.add_argument("--data", type=Path, default=REAL_DATA)
     ap.add_argument("--start", type=dt.date.fromisoformat, default=dt.date(2014, 1, 1))
     ap.add_argument("--days", type=int, default=80)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])

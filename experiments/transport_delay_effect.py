@@ -1,7 +1,8 @@
 """What the exact plug-flow pipes change: the old fixed 96-parcel buffers against today's, same runs.
 
     nice -n 10 python experiments/transport_delay_effect.py generated --data ../shared/data/belgium-2014 \\
-        --before /work/base [--sizes 1000 10000] [--days 7] [--start-day 0] [--out runs/transport_delay_generated.json]
+        --before ../base-checkout [--sizes 1000 10000] [--days 7] [--start-day 0] \\
+        [--out runs/transport_delay_generated.json]
 
 For each size, one generated network (plant_sim/generator.py, seed 0, as `dhn scenario` writes it) is
 written to TOML and run for `--days` days with the default controller (thermostats) in-process, once
@@ -12,7 +13,7 @@ entered (merges: pipe-steps, pipes, steps with any merge, on the plant link), an
 run's heat, pipe losses and air temperatures.
 
     nice -n 10 python experiments/transport_delay_effect.py noise --data ../shared/data/belgium-2014 \\
-        --before /work/base [--days 80]
+        --before ../base-checkout [--days 80]
 
 The default 100-building run's daily heat with the old plant, unperturbed and with every building's
 initial air temperature raised by --perturb-k (default 1e-9 K): how much daily heat moves from a
@@ -169,7 +170,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("mode", choices=["generated", "noise", "child"])
     ap.add_argument("--data", type=Path, required=True)
-    ap.add_argument("--before", type=Path, default=Path("/work/base"))
+    ap.add_argument("--before", type=Path, default=Path(__file__).resolve().parents[2] / "base-checkout")
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000])
     ap.add_argument("--days", type=int, default=None, help="7 for generated, 80 for noise")
     ap.add_argument("--start-day", type=int, default=0, help="first day, counted from the data's first (generated)")
