@@ -14,7 +14,7 @@ import time
 
 from dhn.bus.keys import Keys
 from dhn.bus.messages import BusError, Malformed, decode, safe_callback
-from dhn.bus.session import is_put, open_session
+from dhn.bus.session import close_all, is_put, open_session
 
 
 class MonitorState:
@@ -149,6 +149,13 @@ def once_json(snap: dict) -> dict:
     return out
 
 
+
+def close_monitor(session, entities, state: MonitorState) -> None:
+    """Undeclare the monitor's subscriptions, close its session, and say how many malformed messages it dropped."""
+    close_all(session, entities)
+    if state.malformed.total:
+        print(f"monitor: dropped malformed messages {state.malformed.counts}", file=sys.stderr)
+
 def cmd_monitor(a) -> int:
     if getattr(a, "web", None) is not None or getattr(a, "run", None) is not None:
         from dhn.launch.web.server import cmd_web  # the dashboard (--web, --run): launch/web/
@@ -204,12 +211,5 @@ def cmd_monitor(a) -> int:
     except KeyboardInterrupt:
         return 0
     finally:
-        for e in ents:
-            try:
-                e.undeclare()
-            except Exception:
-                pass
-        session.close()
-        if state.malformed.total:
-            print(f"monitor: dropped malformed messages {state.malformed.counts}", file=sys.stderr)
+        close_monitor(session, ents, state)
 

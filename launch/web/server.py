@@ -288,7 +288,16 @@ def run_replay_checked(run_dir: Path) -> dict:
 
 def _serve_live(a, host: str, port: int) -> int:
     # the bus names as the terminal monitor imports them (one session setup for both)
-    from dhn.launch.monitor import BusError, Keys, MonitorState, attach, decode, open_session, safe_callback
+    from dhn.launch.monitor import (
+        BusError,
+        Keys,
+        MonitorState,
+        attach,
+        close_monitor,
+        decode,
+        open_session,
+        safe_callback,
+    )
     from dhn.launch.web.layout import layout_for
     from dhn.launch.web.model import LiveModel
     from dhn.plant_sim.scenario import ScenarioError, load_scenario
@@ -362,12 +371,5 @@ def _serve_live(a, host: str, port: int) -> int:
     try:
         serve(make_live_app(state, model, hub, info, layout_json), sock)
     finally:
-        for e in ents + valve_sub:
-            try:
-                e.undeclare()
-            except Exception:
-                pass
-        session.close()
-        if state.malformed.total:
-            print(f"monitor: dropped malformed messages {state.malformed.counts}", file=sys.stderr)
+        close_monitor(session, ents + valve_sub, state)
     return 0
