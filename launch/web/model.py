@@ -20,6 +20,8 @@ import threading
 import time
 from pathlib import Path
 
+from dhn.bus import security
+
 DAY_S = 86400.0
 HISTORY_COLUMNS = ("x", "chp_kw", "setpoint_kw", "price_eur_mwh", "lambda_eur_mwh", "day_peak_kw", "min_air_c",
                    "mean_air_c", "max_air_c", "priority")
@@ -61,16 +63,8 @@ def _r(v, nd: int = 3):
 
 
 def format_ids(ids) -> str:
-    """Building ids as ranges: [0, 1, 2, 5] -> '0-2, 5'."""
-    ids = sorted(set(ids))
-    out, i = [], 0
-    while i < len(ids):
-        j = i
-        while j + 1 < len(ids) and ids[j + 1] == ids[j] + 1:
-            j += 1
-        out.append(str(ids[i]) if i == j else f"{ids[i]}-{ids[j]}")
-        i = j + 1
-    return ", ".join(out)
+    """Building ids as ranges for people: [0, 1, 2, 5] -> '0-2, 5' (dhn.bus.security.format_ids, spaced)."""
+    return security.format_ids(sorted(set(ids))).replace(",", ", ")
 
 
 class LiveModel:
