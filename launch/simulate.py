@@ -168,6 +168,7 @@ def run_summary(cfg: RunConfig, mode: str, scenario: Scenario, inputs, names: li
                                                           "max_pump_head_kpa")} for name, a in arms.items()},
         "arms": names,
         "peak_policy": getattr(cfg, "peak_policy", None) if cfg.objective == "peak" else None,
+        "band_c": [float(cfg.band_c[0]), float(cfg.band_c[1])],
         "fit_log": main.fit_log,
         **more,
         "daily": daily,

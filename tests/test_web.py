@@ -248,7 +248,7 @@ def test_replay_of_a_run_folder_shows_its_last_step(browser, tmp_path):
     from dhn.launch.simulate import RunConfig, simulate
     out = tmp_path / "run"
     simulate(RunConfig(controller="random", objective="arbitrage", days=1, start=dt.date(2014, 1, 1), out=out,
-                       buildings=8, progress=False, mpc=False))
+                       buildings=8, progress=False, mpc=False, band_c=(19.0, 21.0)))
     z = np.load(out / "timeseries.npz")
     web, port, url = _web("--run", str(out))
     errors: list[str] = []
@@ -263,6 +263,9 @@ def test_replay_of_a_run_folder_shows_its_last_step(browser, tmp_path):
             want = float(z[arr][-1])
             assert math.isfinite(want)
             assert float(v[key][1]) == want and v[key][0] == f"{want:.{nd}f}", (key, v[key], want)
+        # the run's own band (summary.json band_c), not the default one, on the air plot and the legend
+        assert json.loads(_get(url + "/api/info")[1])["comfort_c"] == [19.0, 21.0]
+        assert page.locator("#band-lo").inner_text() == "19" and page.locator("#band-hi").inner_text() == "21"
         snap = json.loads(_get(url + "/api/snapshot")[1])
         assert snap["sim_time"] == "2014-01-01T23:45:00" and snap["chp_kw"] == float(z["random__chp_kw"][-1])
         # the map's dots are coloured by the last quarter's air temperatures, one per building

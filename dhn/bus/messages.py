@@ -512,6 +512,11 @@ class Malformed:
             log.warning("%s: dropped a malformed %s message (%s); further ones of this kind are only counted",
                         self.node, kind, err)
 
+    def snapshot(self) -> dict[str, int]:
+        """A copy of the counts per kind, taken under the lock."""
+        with self._lock:
+            return dict(self.counts)
+
     @property
     def total(self) -> int:
         with self._lock:

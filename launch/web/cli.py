@@ -7,6 +7,12 @@ from pathlib import Path
 from dhn.launch.web.model import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
 
 
+def band_arg(s: str) -> tuple[float, float]:
+    """`--band LO,HI` (C, LO < HI) as parsed by every dhn command."""
+    from dhn.launch.cli import _band
+    return _band(s)
+
+
 def add_web_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("web dashboard")
     g.add_argument("--web", nargs="?", const=str(DEFAULT_WEB_PORT), default=None, metavar="[HOST:]PORT",
@@ -20,5 +26,8 @@ def add_web_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--objective", choices=("arbitrage", "peak"), default="arbitrage",
                    help="the live run's objective (not on the bus): the second axis shows the heat price "
                         "(arbitrage) or the day's running peak (peak)")
+    g.add_argument("--band", type=band_arg, default=None, metavar="LO,HI",
+                   help="the live run's comfort band in C (not on the bus), drawn on the air plot and the network "
+                        "(default 19.5,20.5; a replay takes its run's band from summary.json)")
     g.add_argument("--web-rate", type=float, default=4.0, metavar="HZ",
                    help="page updates per second at most (0.2..10, default 4)")

@@ -354,7 +354,7 @@ def run_replay(run_dir: Path) -> dict:
             # a swarm's records do not say who was alive when; all agents joined: every building had one
             "agents_alive": int(air.shape[1]) if s.get("mode") == "swarm" and
             s.get("swarm", {}).get("all_agents_joined") else None, "start": s["start"], "days": s["days"],
-            "scenario": s.get("scenario"), "columns": list(HISTORY_COLUMNS), "rows": rows,
+            "scenario": s.get("scenario"), "band_c": s.get("band_c"), "columns": list(HISTORY_COLUMNS), "rows": rows,
             "times": [(start + dt.timedelta(seconds=q * qs)).strftime("%Y-%m-%dT%H:%M:%S") for q in range(nq)],
             "air_c": [[_r(v, 2) for v in air[q]] for q in range(nq)]}
 

@@ -183,7 +183,7 @@ def make_replay_app(data: dict, layout: dict):
     routes, JSONResponse = _routes_common(lambda: lj)
     run_bytes = _json_bytes(data)
     info = {k: v for k, v in data.items() if k not in ("rows", "times", "air_c")}
-    info["comfort_c"] = [COMFORT_MIN_C, COMFORT_MAX_C]
+    info["comfort_c"] = list(data.get("band_c") or (COMFORT_MIN_C, COMFORT_MAX_C))
 
     async def api_info(request):
         return JSONResponse(info)
@@ -360,13 +360,12 @@ def _serve_live(a, host: str, port: int) -> int:
     def build(since_seq, since_event):
         from dhn.launch.monitor import once_json
         snap = once_json(state.snapshot())
-        with state.malformed._lock:
-            mal = dict(state.malformed.counts)
+        mal = state.malformed.snapshot()
         return model.frame(since_seq, since_event, mal, snap)
 
     hub = Hub(build, lambda: model.version, a.web_rate, on_tick)
     info = {"mode": "live", "connect": a.connect, "prefix": keys.prefix, "objective": a.objective,
-            "rate_hz": a.web_rate, "comfort_c": [COMFORT_MIN_C, COMFORT_MAX_C]}
+            "rate_hz": a.web_rate, "comfort_c": list(getattr(a, "band", None) or (COMFORT_MIN_C, COMFORT_MAX_C))}
     _announce(sock, f"live dashboard of {a.connect}")
     try:
         serve(make_live_app(state, model, hub, info, layout_json), sock)

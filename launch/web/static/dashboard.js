@@ -82,7 +82,9 @@
   }
   function airColour(t) {
     if (t === null || t === undefined) return "#adb5bd";
-    const stops = [[19.5, [49, 130, 206]], [20, [56, 178, 102]], [20.5, [245, 159, 0]], [21, [224, 49, 49]]];
+    // blue at the band's lower edge, green in its middle, orange at its upper edge, red half a band above
+    const lo = comfort[0], hi = comfort[1], w = hi - lo;
+    const stops = [[lo, [49, 130, 206]], [lo + w / 2, [56, 178, 102]], [hi, [245, 159, 0]], [hi + w / 2, [224, 49, 49]]];
     if (t <= stops[0][0]) return `rgb(${stops[0][1]})`;
     for (let i = 1; i < stops.length; i++) {
       if (t <= stops[i][0]) {
@@ -285,6 +287,9 @@
     dhn.mode = info.mode;
     objective = info.objective || "arbitrage";
     if (info.comfort_c) comfort = info.comfort_c;
+    $("band-lo").textContent = comfort[0];
+    $("band-mid").textContent = (comfort[0] + comfort[1]) / 2;
+    $("band-hi").textContent = comfort[1];
     makePlots();
     if (info.mode === "replay") await replay();
     else { loadLayout(); dhn.layoutLoading = true; live(); }
