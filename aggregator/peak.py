@@ -40,6 +40,9 @@ HEADROOM_WEIGHT = 0.01
 """Learner-only cost per kW of headroom left unused, (m_{t+1} - P_t) per quarter: below the running
 maximum heat is free for the peak, and ties among those actions would otherwise fall to chance, which
 drains the buildings late in the day for the next day to pay.  Never part of the recorded cost."""
+CARRY_DISCOUNT = 0.8
+"""Weight of the next day's value at midnight (the day-to-day discount of the carried value, see
+``fit_peak_quarter_q``): 0 ends every day's episode at midnight with nothing after it."""
 PEAK_QUARTER_FIT_KWARGS = dict(strategy="backward", time_feature=0, horizon=QUARTERS_PER_DAY, n_estimators=50,
                                min_samples_leaf=10, baseline_leaf=20, n_refine=4, n_jobs=2)
 
@@ -55,16 +58,28 @@ def running_max_costs(power_kw: np.ndarray, start_max_kw: float = 0.0) -> tuple[
 
 def fit_peak_quarter_q(actions: np.ndarray, x: np.ndarray, u: np.ndarray, c: np.ndarray, power_kw: np.ndarray,
                        x_next: np.ndarray, random_state: int, headroom_weight: float = HEADROOM_WEIGHT,
-                       horizon: int = QUARTERS_PER_DAY, **fit_kwargs) -> FittedQIteration:
+                       horizon: int = QUARTERS_PER_DAY, carry_model: FittedQIteration | None = None,
+                       carry_discount: float = CARRY_DISCOUNT, **fit_kwargs) -> FittedQIteration:
     """The quarter-hour peak learner's daily fit on stored transitions (quarter-hour in column 0, the running
     maximum in the last column, `c` the recorded raise of it): the backward sweep over the quarters, each day
-    an episode (the transition out of quarter `horizon` - 1 is terminal), on the cost c + w * unused headroom."""
+    an episode (the transition out of quarter `horizon` - 1 is terminal), on the cost c + w * unused headroom.
+
+    The next day's peak depends on how full the buildings are at midnight, so the value is carried across
+    it: with `carry_model` (the previous day's fit) the transition out of the day's last quarter also costs
+    ``carry_discount * min_u Q(x'_0, u)``, the value of the next day's first state (its measured features,
+    the running maximum back at 0).  Refitted every day on yesterday's values, this is value iteration across
+    days with discount `carry_discount` per day (the sum of the coming days' discounted peaks)."""
     kw = {**PEAK_QUARTER_FIT_KWARGS, "horizon": horizon, **fit_kwargs}
     x = np.asarray(x, float)
     x_next = np.asarray(x_next, float)
     unused_kw = np.maximum(x_next[:, -1] - np.asarray(power_kw, float), 0.0)
     cost = np.asarray(c, float) + headroom_weight * unused_kw
     terminal = np.rint(x[:, 0]).astype(int) == horizon - 1
+    if carry_model is not None and carry_discount > 0.0 and np.any(terminal):
+        x0 = x_next[terminal].copy()
+        x0[:, 0] = 0.0   # the next day's first quarter
+        x0[:, -1] = 0.0  # its running maximum restarts
+        cost[terminal] += carry_discount * carry_model.q_values(x0).min(axis=1)
     model = FittedQIteration(actions=actions, random_state=random_state, **kw)
     return model.fit(x, u, cost, x_next, terminal)
 
@@ -80,13 +95,14 @@ class FqiPeakQuarter(DefaultController):
     def __init__(self, p_max_kw: float, seed: int, n_actions: int = PEAK_QUARTER_N_ACTIONS,
                  tau0: float = PEAK_QUARTER_TAU0, headroom_weight: float = HEADROOM_WEIGHT,
                  fit_kwargs: dict | None = None, features: tuple[str, ...] = ARBITRAGE_FEATURES,
-                 horizon: int = QUARTERS_PER_DAY):
+                 horizon: int = QUARTERS_PER_DAY, carry_discount: float = CARRY_DISCOUNT):
         self.actions = np.linspace(0.0, p_max_kw, n_actions)
         self.horizon = horizon  # quarters per day (episode)
         self.spread_floor_kw = 0.1 * p_max_kw  # exploration never dies on a flat early Q (as FqiPeak)
         self.seed = seed
         self.tau0 = tau0
         self.headroom_weight = headroom_weight
+        self.carry_discount = carry_discount  # weight of the next day's value at midnight (fit_peak_quarter_q)
         self.fit_kwargs = dict(fit_kwargs or {})  # over PEAK_QUARTER_FIT_KWARGS
         self.rng = np.random.default_rng(seed + 17)
         self.features = tuple(features)  # what the aggregator measures for it (aggregator.state)
@@ -107,7 +123,8 @@ class FqiPeakQuarter(DefaultController):
             return None
         a = self.tuples.arrays()
         model = fit_peak_quarter_q(self.actions, a["x"], a["u"], a["c"], a["power_kw"], a["x_next"],
-                                   self.seed * 1000 + day, self.headroom_weight, self.horizon, **self.fit_kwargs)
+                                   self.seed * 1000 + day, self.headroom_weight, self.horizon,
+                                   carry_model=self.model, carry_discount=self.carry_discount, **self.fit_kwargs)
         self.fit_log.append({"day": day, "n": model.n_samples_, "fit_s": model.fit_time_s_,
                              "iterations": model.n_iterations_})
         return model

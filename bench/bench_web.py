@@ -273,6 +273,7 @@ def main() -> int:
         "mean_no_viewers": statistics.mean(none), "mean_viewers": statistics.mean(view),
         "spread_no_viewers": [min(none), max(none)], "spread_viewers": [min(view), max(view)],
         "viewers_within_spread": min(none) <= statistics.mean(view) <= max(none),
+        "viewers_not_slower": statistics.mean(view) <= max(none),  # viewers may also speed it up (below the spread)
         "dashboard_cpu_pct_of_core": [r["dashboard_cpu_pct_of_core"] for r in vr],
         "browsers_cpu_pct_of_core": [r["browsers_cpu_pct_of_core"] for r in vr],
         "lag_s_p95": [r["lag_s_p95"] for r in vr], "lag_s_max": [r["lag_s_max"] for r in vr],

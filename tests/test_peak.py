@@ -103,3 +103,41 @@ def test_quarter_learner_finds_the_least_peak_schedule():
     assert run_day(ctl, plant, 20) == best
     a = ctl.tuples.arrays()
     assert a["c"][a["day"] == 20].sum() == best   # the recorded raises of the greedy day add up to its peak
+
+
+def run_days_carried(ctl: FqiPeakQuarter, plant: StoragePlant, first_day: int, n_days: int, store: float) \
+        -> tuple[list[float], float]:
+    """`n_days` days on a plant whose store carries over midnight; (each day's peak, the store at the end)."""
+    h = len(plant.demand)
+    peaks = []
+    for day in range(first_day, first_day + n_days):
+        ctl.begin_day(DayContext(day, np.zeros(h), np.zeros(h), float(ctl.actions[-1])), np.zeros(2))
+        peak = 0.0
+        for q in range(h):
+            x = np.array([q, store])
+            u = ctl.setpoint_kw(q, x)
+            p, store = plant.step(store, q, u)
+            ctl.end_quarter(q, x, u, p, np.array([(q + 1) % h, store]))
+            peak = max(peak, p)
+        peaks.append(peak)
+    return peaks, store
+
+
+@pytest.mark.parametrize("carry_discount", [0.8, 0.0])
+def test_value_carried_across_midnight_charges_for_the_next_mornings_demand(carry_discount):
+    """All of a day's heat (6) is due in its first quarter and the store (capacity 6) carries over midnight.
+    The least average peak, 2, needs the day's last three quarters to charge 2 each for tomorrow's first one:
+    today that raises the day's running maximum from 0 to 2, so a learner whose day ends at midnight sees only
+    the cost and idles (tomorrow's first quarter must then run 6).  With the next day's value carried over
+    midnight the learner finds the schedule."""
+    plant = StoragePlant(demand=np.array([6.0, 0.0, 0.0, 0.0]), capacity=6.0)
+    ctl = FqiPeakQuarter(p_max_kw=6.0, seed=0, n_actions=4, tau0=0.5, headroom_weight=0.0, horizon=4,
+                         features=("quarter_hour", "store"), carry_discount=carry_discount,
+                         fit_kwargs=dict(n_estimators=10, min_samples_leaf=1, baseline_leaf=None, n_jobs=1))
+    _, store = run_days_carried(ctl, plant, 0, 40, 0.0)
+    ctl.greedy = True
+    peaks, _ = run_days_carried(ctl, plant, 40, 4, store)
+    if carry_discount > 0:
+        assert peaks[1:] == [2.0, 2.0, 2.0]
+    else:
+        assert np.mean(peaks) > 2.5
