@@ -24,10 +24,8 @@ from dhn.aggregator.state import ARBITRAGE_FEATURES
 PEAK_POLICIES = ("daily", "quarter")
 """`--peak-policy`: the paper's one power level per day (controllers.FqiPeak), or one per quarter-hour."""
 DEFAULT_PEAK_POLICY = "quarter"
-"""The better-measured form (experiments/peak_runs.py, 80 days from 2014-01-01, seeds 0/1/2, last 30 days):
-daily peak 12.7/13.3/12.8 % below the default controller's against 11.8/12.3/14.0 % for "daily" (means 12.9
-and 12.7 %), comfort 11.0/11.3/9.0 against 8.5/9.6/31.2 K h/day (the default 63.4/64.1/65.0): a tie on the
-peak, better comfort on average."""
+"""The better-measured form over 3 seeds of 80 days (experiments/peak_runs.py; the figures are in
+docs/RESULTS.md, "Peak shaving every quarter-hour")."""
 
 RUNNING_MAX_FEATURE = "running_max_kw"
 PEAK_QUARTER_TAU0 = 0.5
