@@ -19,6 +19,7 @@ import numpy as np
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext, DefaultController, Transitions
 from dhn.aggregator.exploration import harmonic_temperature
 from dhn.aggregator.fqi import FittedQIteration
+from dhn.aggregator.rule import flat_request_kw
 from dhn.aggregator.state import ARBITRAGE_FEATURES
 
 PEAK_POLICIES = ("daily", "quarter")
@@ -28,6 +29,11 @@ DEFAULT_PEAK_POLICY = "quarter"
 docs/RESULTS.md, "Peak shaving every quarter-hour")."""
 
 RUNNING_MAX_FEATURE = "running_max_kw"
+REFERENCE_FEATURE = "reference_kw"
+REFERENCE_FACTORS = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4)
+"""The actions as factors of the day's flat reference request (the peak rule's: yesterday's mean power
+corrected by the outdoor forecast, aggregator.rule.flat_request_kw): the learner shapes the rule's flat line
+quarter by quarter instead of searching all of [0, P_max]; None: absolute levels (PEAK_QUARTER_N_ACTIONS)."""
 PEAK_QUARTER_TAU0 = 0.5
 """Initial Boltzmann temperature relative to the Q spread (cooled as tau0 / (day + 1)): one exploratory
 spike sets a whole day's peak, so the peak learner explores less than the arbitrage one (2)."""
@@ -93,8 +99,19 @@ class FqiPeakQuarter(DefaultController):
     def __init__(self, p_max_kw: float, seed: int, n_actions: int = PEAK_QUARTER_N_ACTIONS,
                  tau0: float = PEAK_QUARTER_TAU0, headroom_weight: float = HEADROOM_WEIGHT,
                  fit_kwargs: dict | None = None, features: tuple[str, ...] = ARBITRAGE_FEATURES,
-                 horizon: int = QUARTERS_PER_DAY, carry_discount: float = CARRY_DISCOUNT):
-        self.actions = np.linspace(0.0, p_max_kw, n_actions)
+                 horizon: int = QUARTERS_PER_DAY, carry_discount: float = CARRY_DISCOUNT,
+                 reference_factors: tuple[float, ...] | None = None):
+        self.p_max_kw = float(p_max_kw)
+        # actions: absolute CHP power levels, or factors of the day's flat reference request (the peak rule's)
+        self.reference = reference_factors is not None
+        self.actions = (np.asarray(reference_factors, float) if self.reference
+                        else np.linspace(0.0, p_max_kw, n_actions))
+        self.reference_kw = 0.0          # today's flat reference request (aggregator.rule.flat_request_kw)
+        self.yesterday: tuple[float, float] | None = None   # (energy kWh of the whole day, mean outdoor C)
+        self.energy_kwh = 0.0            # measured CHP energy so far today
+        self.quarters = 0
+        self.outdoor_c = 0.0             # today's mean outdoor forecast, C
+        self.last_action = 0.0           # the action (level or factor) of the current quarter
         self.horizon = horizon  # quarters per day (episode)
         self.spread_floor_kw = 0.1 * p_max_kw  # exploration never dies on a flat early Q (as FqiPeak)
         self.seed = seed
@@ -104,7 +121,8 @@ class FqiPeakQuarter(DefaultController):
         self.fit_kwargs = dict(fit_kwargs or {})  # over PEAK_QUARTER_FIT_KWARGS
         self.rng = np.random.default_rng(seed + 17)
         self.features = tuple(features)  # what the aggregator measures for it (aggregator.state)
-        self.tuples = Transitions(self.features + (RUNNING_MAX_FEATURE,))
+        self.tuples = Transitions(self.features + ((REFERENCE_FEATURE,) if self.reference else ())
+                                  + (RUNNING_MAX_FEATURE,))
         self.model: FittedQIteration | None = None
         self.tau = 0.0
         self.day = 0
@@ -112,9 +130,12 @@ class FqiPeakQuarter(DefaultController):
         self.fit_log: list[dict] = []
         self.greedy = False
 
-    def state(self, x: np.ndarray) -> np.ndarray:
-        """The learner's state: the measured features and the running maximum so far today."""
-        return np.r_[np.asarray(x, float), self.running_max_kw]
+    def state(self, x: np.ndarray, running_max_kw: float | None = None) -> np.ndarray:
+        """The learner's state: the measured features, today's reference request (reference actions only) and
+        the running maximum so far today (last)."""
+        m = self.running_max_kw if running_max_kw is None else running_max_kw
+        ref = (self.reference_kw,) if self.reference else ()
+        return np.r_[np.asarray(x, float), ref, m]
 
     def fit(self, day: int) -> FittedQIteration | None:
         if len(self.tuples) == 0:
@@ -130,6 +151,12 @@ class FqiPeakQuarter(DefaultController):
     def begin_day(self, ctx: DayContext, x_day: np.ndarray) -> None:
         self.day = ctx.day
         self.running_max_kw = 0.0
+        if self.quarters:
+            self.yesterday = (self.energy_kwh * QUARTERS_PER_DAY / self.quarters, self.outdoor_c)
+        self.energy_kwh, self.quarters = 0.0, 0
+        self.outdoor_c = float(np.mean(ctx.outdoor_c))
+        self.p_max_kw = float(ctx.p_max_kw)
+        self.reference_kw = flat_request_kw(self.yesterday, self.outdoor_c, self.p_max_kw)
         if not self.greedy or self.model is None:
             self.model = self.fit(ctx.day)
         if self.model is not None:
@@ -138,13 +165,18 @@ class FqiPeakQuarter(DefaultController):
 
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
         if self.model is None:
-            return float(self.rng.choice(self.actions))
-        return float(self.model.boltzmann(self.state(x)[None, :], self.tau, self.rng)[0])
+            a = float(self.rng.choice(self.actions))
+        else:
+            a = float(self.model.boltzmann(self.state(x)[None, :], self.tau, self.rng)[0])
+        self.last_action = a
+        return float(np.clip(a * self.reference_kw, 0.0, self.p_max_kw)) if self.reference else a
 
     def end_quarter(self, quarter: int, x, u, power_kw: float, x_next) -> None:
         m = self.running_max_kw
         c = max(float(power_kw) - m, 0.0)
         m_next = max(m, float(power_kw))
-        self.tuples.add(np.r_[np.asarray(x, float), m], u, c, power_kw, np.r_[np.asarray(x_next, float), m_next],
-                        self.day)
+        action = self.last_action if self.reference else u
+        self.tuples.add(self.state(x, m), action, c, power_kw, self.state(x_next, m_next), self.day)
         self.running_max_kw = m_next
+        self.energy_kwh += float(power_kw) * 0.25
+        self.quarters += 1

@@ -44,6 +44,16 @@ def degree_day_power_kw(mean_power_kw: float, outdoor_yesterday_c: float, outdoo
     return float(np.clip(mean_power_kw * ratio, 0.0, p_max_kw))
 
 
+def flat_request_kw(yesterday: tuple[float, float] | None, outdoor_today_c: float, p_max_kw: float) -> float:
+    """The peak rule's flat request for today: yesterday's mean power (energy kWh / 24 h) scaled by the
+    degree-day ratio of today's to yesterday's mean outdoor temperature; half of P_max without a yesterday.
+    `yesterday`: (energy kWh over a whole day, mean outdoor C) or None."""
+    if yesterday is None:
+        return FIRST_DAY_SHARE * p_max_kw
+    e, t_out = yesterday
+    return degree_day_power_kw(e / 24.0, t_out, outdoor_today_c, p_max_kw)
+
+
 class RuleController(DefaultController):
     """The rule-based baseline for `objective` ("arbitrage" or "peak"); see the module doc."""
 
@@ -75,11 +85,7 @@ class RuleController(DefaultController):
             self.on = cheapest_quarters(ctx.lam_eur_mwh, share)
             self.log.append({"day": ctx.day, "share": share})
         else:
-            if self._yesterday is None:
-                self.flat_kw = FIRST_DAY_SHARE * self.p_max_kw
-            else:
-                e, t_out = self._yesterday
-                self.flat_kw = degree_day_power_kw(e / 24.0, t_out, self._outdoor_c, self.p_max_kw)
+            self.flat_kw = flat_request_kw(self._yesterday, self._outdoor_c, self.p_max_kw)
             self.log.append({"day": ctx.day, "flat_kw": self.flat_kw})
 
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:

@@ -24,16 +24,22 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--headroom-weight", type=float, default=None)
     ap.add_argument("--tau0", type=float, default=None)
+    ap.add_argument("--reference", action="store_true",
+                    help="actions as factors of the peak rule's flat request (aggregator.peak.REFERENCE_FACTORS)")
+    ap.add_argument("--carry-discount", type=float, default=None)
     ap.add_argument("--base", type=Path, required=True, help="a run folder whose default arm covers these days")
     a = ap.parse_args()
-    from dhn.aggregator.peak import FqiPeakQuarter
+    from dhn.aggregator.peak import REFERENCE_FACTORS, FqiPeakQuarter
     from dhn.launch.inprocess import run_arm
     from dhn.launch.simulate import RunConfig, make_plant, prepare
     from dhn.progress import Progress
     cfg = RunConfig(controller="fqi", objective="peak", days=a.days, start=a.start, out=a.base, seed=a.seed,
                     data=a.data)
     inputs, scenario, start_row = prepare(cfg)
-    kw = {k: v for k, v in (("headroom_weight", a.headroom_weight), ("tau0", a.tau0)) if v is not None}
+    kw = {k: v for k, v in (("headroom_weight", a.headroom_weight), ("tau0", a.tau0),
+                            ("carry_discount", a.carry_discount)) if v is not None}
+    if a.reference:
+        kw["reference_factors"] = REFERENCE_FACTORS
     ctl = FqiPeakQuarter(scenario.chp.max_thermal_kw, a.seed, **kw)
     bar = Progress(a.days * 96, "probe", enabled=True)
     arm = run_arm(make_plant(cfg, scenario, inputs, start_row), ctl, a.days, cfg.dispatch_dt_s, bar)
@@ -44,7 +50,10 @@ def main() -> int:
     pk = np.asarray(arm.chp_kw).reshape(a.days, 96).max(1)
     ck = np.asarray(arm.violation_kh).reshape(a.days, 96).sum(1)
     blocks = [round(100 * (1 - pk[i:i + 10].mean() / pb[i:i + 10].mean()), 1) for i in range(0, a.days, 10)]
+    last = slice(max(a.days - 30, 0), a.days)
     print(json.dumps({"settings": kw, "days": a.days, "blocks_pct": blocks,
+                      "last30_cut_pct": float(100 * (1 - pk[last].mean() / pb[last].mean())),
+                      "comfort_kh_day_last30": float(ck[last].mean()),
                       "comfort_kh_day_last10": float(ck[-10:].mean()),
                       "default_comfort_kh_day_last10": float(cb[-10:].mean()),
                       "end_of_day_air_c_last10":
