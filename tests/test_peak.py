@@ -68,16 +68,8 @@ def least_peak(plant: StoragePlant, actions: np.ndarray) -> float:
 
 
 def run_day(ctl: FqiPeakQuarter, plant: StoragePlant, day: int) -> float:
-    h = len(plant.demand)
-    ctl.begin_day(DayContext(day, np.zeros(h), np.zeros(h), float(ctl.actions[-1])), np.zeros(2))
-    s, peak = 0.0, 0.0
-    for q in range(h):
-        x = np.array([q, s])
-        u = ctl.setpoint_kw(q, x)
-        p, s = plant.step(s, q, u)
-        ctl.end_quarter(q, x, u, p, np.array([(q + 1) % h, s]))
-        peak = max(peak, p)
-    return peak
+    """One day from an empty store; its peak."""
+    return run_days_carried(ctl, plant, day, 1, 0.0)[0][0]
 
 
 def test_quarter_learner_finds_the_least_peak_schedule():
