@@ -133,3 +133,32 @@ def test_value_carried_across_midnight_charges_for_the_next_mornings_demand(carr
         assert peaks[1:] == [2.0, 2.0, 2.0]
     else:
         assert np.mean(peaks) > 2.5
+
+
+def test_reference_actions_shape_the_rules_flat_request():
+    """With reference actions the learner's setpoint is a factor of the peak rule's flat request (computed
+    from the same measured history as the rule's), and its stored actions are those factors."""
+    from dhn.aggregator.peak import REFERENCE_FACTORS
+    from dhn.aggregator.rule import RuleController
+    ctl = FqiPeakQuarter(p_max_kw=1100.0, seed=0, features=("quarter_hour", "mean_air_c"),
+                         reference_factors=REFERENCE_FACTORS,
+                         fit_kwargs=dict(n_estimators=3, min_samples_leaf=5, baseline_leaf=None, n_jobs=1))
+    rule = RuleController(1100.0, "peak")
+    rng = np.random.default_rng(2)
+    for day in range(3):
+        ctx = DayContext(day, np.zeros(96), np.full(96, 5.0 - day), 1100.0)
+        ctl.begin_day(ctx, np.zeros(2))
+        rule.begin_day(ctx, np.zeros(2))
+        assert ctl.reference_kw == pytest.approx(rule.flat_kw, rel=1e-12)
+        for q in range(96):
+            x = np.array([q, 20.0])
+            sp = ctl.setpoint_kw(q, x)
+            assert ctl.last_action in REFERENCE_FACTORS
+            assert sp == pytest.approx(min(ctl.last_action * ctl.reference_kw, 1100.0))
+            p = float(rng.uniform(200.0, 600.0))
+            ctl.end_quarter(q, x, sp, p, np.array([(q + 1) % 96, 20.0]))
+            rule.end_quarter(q, x, sp, p, None)
+    a = ctl.tuples.arrays()
+    assert list(a["feature_names"])[-2:] == ["reference_kw", "running_max_kw"]
+    assert set(np.unique(a["u"])) <= set(REFERENCE_FACTORS)
+    assert np.allclose(a["x"][a["day"] == 2][:, -2], rule.flat_kw)
