@@ -51,12 +51,15 @@ coupled LP itself, for small plants and the tests.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
+import highspy
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 from scipy.optimize import linprog
 
 from dhn.aggregator.costs import QUARTER_H
@@ -178,8 +181,51 @@ class DayLp:
         return self.t_free.shape[0] // self.n
 
 
+@njit(cache=True)
+def _condense_kernel(a, b, w, pa, pb, pw, t0, n, x0, t_free, t_gain, h_free, h_gain, e_free, e_gain):
+    """condense's loops: the state x and its sensitivity to each quarter's heat (columns 0..t) carried forward."""
+    P = pa.shape[1]
+    x = x0.copy()
+    xn = np.empty(3)
+    for t in range(n):
+        r = t0 + t
+        for p in range(P):
+            k = t * P + p
+            t_free[k] = pa[r, p, 0] * x[0] + pa[r, p, 1] * x[1] + pa[r, p, 2] * x[2] + pw[r, p]
+            for j in range(t):
+                t_gain[k, j] = pa[r, p, 0] * e_gain[0, j] + pa[r, p, 1] * e_gain[1, j] + pa[r, p, 2] * e_gain[2, j]
+            t_gain[k, t] = pb[r, p]
+        for i in range(3):
+            xn[i] = a[r, i, 0] * x[0] + a[r, i, 1] * x[1] + a[r, i, 2] * x[2] + w[r, i]
+        x[:] = xn
+        for j in range(t):
+            for i in range(3):
+                xn[i] = a[r, i, 0] * e_gain[0, j] + a[r, i, 1] * e_gain[1, j] + a[r, i, 2] * e_gain[2, j]
+            e_gain[0, j], e_gain[1, j], e_gain[2, j] = xn[0], xn[1], xn[2]
+        for i in range(3):
+            e_gain[i, t] = b[r, i]
+        h_free[t] = x[2]
+        for j in range(t + 1):
+            h_gain[t, j] = e_gain[2, j]
+    e_free[:] = x
+
+
 def condense(qm: QuarterModels, t0: int, n: int, x0: np.ndarray) -> DayLp:
-    """The n quarters from index t0 of `qm` as affine maps of the heat schedule (DayLp)."""
+    """The n quarters from index t0 of `qm` as affine maps of the heat schedule (DayLp): the state carried
+    forward through the quarter maps with its sensitivity to every earlier quarter's heat."""
+    P = qm.pa.shape[1]
+    if t0 < 0 or t0 + n > qm.a.shape[0]:
+        raise ValueError(f"condense: quarters {t0}..{t0 + n - 1} outside the {qm.a.shape[0]} quarter maps")
+    x0 = np.asarray(x0, float).copy()
+    t_free, t_gain = np.empty(n * P), np.zeros((n * P, n))
+    h_free, h_gain = np.empty(n), np.zeros((n, n))
+    e_free, e_gain = np.empty(3), np.zeros((3, n))
+    _condense_kernel(qm.a, qm.b, qm.w, qm.pa, qm.pb, qm.pw, t0, n, x0, t_free, t_gain, h_free, h_gain, e_free, e_gain)
+    return DayLp(t_free, t_gain, h_free, h_gain, e_free, e_gain, qm.g_kw_k[t0:t0 + n], qm.supply_c, x0)
+
+
+def _condense_reference(qm: QuarterModels, t0: int, n: int, x0: np.ndarray) -> DayLp:
+    """condense written with numpy's matrix products (the tests check the kernel against it)."""
     P = qm.pa.shape[1]
     x = np.asarray(x0, float).copy()
     sens = np.zeros((3, n))
@@ -202,12 +248,67 @@ def condense(qm: QuarterModels, t0: int, n: int, x0: np.ndarray) -> DayLp:
     return DayLp(t_free, t_gain, h_free, h_gain, x, sens, qm.g_kw_k[t0:t0 + n], qm.supply_c, np.asarray(x0, float))
 
 
+def _colwise(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSC (start, index, value) of the dense matrix a, its zeros left out."""
+    at = np.ascontiguousarray(a.T)                # row j of at is column j of a
+    col, row = np.nonzero(at)
+    start = np.searchsorted(col, np.arange(a.shape[1] + 1)).astype(np.int32)
+    return start, row.astype(np.int32), at[col, row]
+
+
+class _DaySolver:
+    """A reused HiGHS instance (dual simplex, one thread, no presolve: on these 96-column LPs HiGHS's own
+    threads and presolve cost more than they save, and scipy's linprog wrapper took as long as the solve)."""
+
+    def __init__(self):
+        self.h = highspy.Highs()
+        self.h.silent()
+        for key, value in (("presolve", "off"), ("threads", 1), ("solver", "simplex")):
+            self.h.setOptionValue(key, value)
+
+    def solve(self, cost: np.ndarray, a: np.ndarray, row_lo: np.ndarray, row_hi: np.ndarray,
+              slack_rows: int = 0) -> np.ndarray | None:
+        """min cost . x over x >= 0 with row_lo <= [a, I, -I] x <= row_hi, the identities over the first
+        `slack_rows` rows (cost holds a's columns, then the 2 slack_rows slack columns); None unless optimal."""
+        n_row = a.shape[0]
+        start, index, value = _colwise(a)
+        if slack_rows:
+            k = np.arange(slack_rows, dtype=np.int32)
+            start = np.r_[start, start[-1] + 1 + np.arange(2 * slack_rows, dtype=np.int32)]
+            index = np.r_[index, k, k]
+            value = np.r_[value, np.ones(slack_rows), -np.ones(slack_rows)]
+        n_col = start.size - 1
+        inf = highspy.kHighsInf
+        status = self.h.passModel(n_col, n_row, value.size, 1, 1, 0.0, np.ascontiguousarray(cost, dtype=float),
+                                  np.zeros(n_col), np.full(n_col, inf), np.where(np.isfinite(row_lo), row_lo, -inf),
+                                  np.where(np.isfinite(row_hi), row_hi, inf), start, index, value,
+                                  np.zeros(n_col, np.int32))      # column-wise (1), minimise (1), continuous
+        if status == highspy.HighsStatus.kError:
+            raise ValueError(f"HiGHS refused a {n_row} x {n_col} building-day LP")
+        self.h.run()
+        if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            return None
+        return np.asarray(self.h.getSolution().col_value, float)
+
+
+_SOLVERS = threading.local()
+
+
+def _solver() -> _DaySolver:
+    if not hasattr(_SOLVERS, "s"):
+        _SOLVERS.s = _DaySolver()
+    return _SOLVERS.s
+
+
 def solve_day(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu_eur_per_kh: float | None,
               end_weights: np.ndarray | None = None, end_min_j: float | None = None,
               end_value_eur_per_j: float = 0.0):
     """One building-day's LP (module doc). mu None: the band held hard (no slack). `end_min_j`: stored heat
     (end_weights . x_end) at least this; `end_value_eur_per_j`: that stored heat credited at this price.
-    Returns (Q (n,) kW, K h outside the band per quarter (n,), end states (3,)) or None when infeasible."""
+    Returns (Q (n,) kW, K h outside the band per quarter (n,), end states (3,)) or None when infeasible.
+
+    Rows: the air at every checked instant in [lo, hi] (one ranged row each; with a comfort price, two
+    slack columns per row, warming and cooling, priced mu per K h), the heat limit, the end condition."""
     n, P = d.n, d.points
     lo, hi = band_c
     # heat limit: Q_t + g_t (Th_{t-1} + Th_t) / 2 <= g_t T_s, with Th_{-1} the start value
@@ -216,33 +317,27 @@ def solve_day(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu
     g = d.g_kw_k[:, None]
     lim_a = np.eye(n) + 0.5 * g * (h_prev_gain + d.h_gain)
     lim_b = d.g_kw_k * (d.supply_c - 0.5 * (h_prev_free + d.h_free))
-    rows = [d.t_gain, -d.t_gain, lim_a]
-    rhs = [hi - d.t_free, d.t_free - lo, lim_b]
+    rows = [d.t_gain, lim_a]
+    row_lo = [lo - d.t_free, np.full(n, -np.inf)]
+    row_hi = [hi - d.t_free, lim_b]
     if end_weights is not None and end_min_j is not None:
-        rows.append(-(end_weights @ d.e_gain)[None, :])
-        rhs.append(np.array([end_weights @ d.e_free - end_min_j]))
+        rows.append((end_weights @ d.e_gain)[None, :])
+        row_lo.append(np.array([end_min_j - end_weights @ d.e_free]))
+        row_hi.append(np.array([np.inf]))
     a = np.vstack(rows)
-    b = np.concatenate(rhs)
-    c_q = np.asarray(lam_eur_mwh, float) / 1000.0 * QUARTER_H
+    c = np.asarray(lam_eur_mwh, float) / 1000.0 * QUARTER_H
     if end_value_eur_per_j and end_weights is not None:
-        c_q = c_q - end_value_eur_per_j * (end_weights @ d.e_gain)
-    m = n * P
-    if mu_eur_per_kh is None:
-        res = linprog(c_q, A_ub=a, b_ub=b, bounds=(0.0, None), method="highs", options={"presolve": False})
-        if res.status != 0:
-            return None
-        q, kh = res.x, np.zeros(n)
-    else:
-        e_cols = np.zeros((a.shape[0], m))
-        e_cols[:m, :] = -np.eye(m)
-        e_cols[m:2 * m, :] = -np.eye(m)
-        c = np.r_[c_q, np.full(m, mu_eur_per_kh * QUARTER_H / P)]
-        res = linprog(c, A_ub=np.hstack([a, e_cols]), b_ub=b, bounds=(0.0, None), method="highs",
-                      options={"presolve": False})
-        if res.status != 0:
-            return None
-        q = res.x[:n]
-        kh = res.x[n:].reshape(n, P).sum(axis=1) * QUARTER_H / P
+        c = c - end_value_eur_per_j * (end_weights @ d.e_gain)
+    m = 0 if mu_eur_per_kh is None else n * P
+    if m:
+        c = np.r_[c, np.full(2 * m, mu_eur_per_kh * QUARTER_H / P)]
+    x = _solver().solve(c, a, np.concatenate(row_lo), np.concatenate(row_hi), slack_rows=m)
+    if x is None:
+        return None
+    q = np.maximum(x[:n], 0.0)
+    air = d.t_free + d.t_gain @ q
+    outside = np.maximum(lo - air, 0.0) + np.maximum(air - hi, 0.0)
+    kh = np.zeros(n) if mu_eur_per_kh is None else outside.reshape(n, P).sum(axis=1) * QUARTER_H / P
     return q, kh, d.e_free + d.e_gain @ q
 
 

@@ -104,7 +104,9 @@ gives bitwise identical results, whatever ``n_jobs``.
 
 from __future__ import annotations
 
+import contextlib
 import numbers
+import re
 import time as _time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
@@ -132,8 +134,29 @@ _PARALLEL_MIN_SAMPLES = 3000
 _PREDICT_CHUNK = 2048
 # the message sklearn's Parallel workers warn with when they find the warning filters emptied
 _DELAYED_WARNING = ".*sklearn.utils.parallel.delayed. should be used with"
+_DELAYED_RE = re.compile(_DELAYED_WARNING)
 # training states used to estimate q_spread_ after a fit
 _SPREAD_SAMPLE = 2048
+
+
+@contextlib.contextmanager
+def _drop_delayed_warning():
+    """Drop sklearn's false "delayed should be used with Parallel" warning in ``warnings.showwarning``.
+
+    A filter cannot: the warning is raised exactly when a forest worker has emptied the process-wide filter
+    list (sklearn's Parallel captures that list by reference and each worker resets it in place), and
+    ``showwarning`` is the one hook the workers' ``catch_warnings`` blocks save and restore unchanged."""
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if not (issubclass(category, UserWarning) and _DELAYED_RE.search(str(message))):
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = shown
 
 
 def _as_2d(name, a):
@@ -373,8 +396,9 @@ class FittedQIteration(BaseEstimator):
         # sklearn's threaded forest fit resets the process-wide warning filters from each worker
         # (scikit-learn issue 32631): two workers at once can leave them emptied for good, and every later
         # task then warns that `delayed` was used without `Parallel`.  Fitting inside catch_warnings puts
-        # the caller's filters back afterwards; the filter added here hides that one false warning.
-        with warnings.catch_warnings():
+        # the caller's filters back afterwards; the filter added here hides that one false warning while the
+        # filters hold, and _drop_delayed_warning while a worker has them emptied.
+        with warnings.catch_warnings(), _drop_delayed_warning():
             warnings.filterwarnings("ignore", message=_DELAYED_WARNING, category=UserWarning)
             model = ExtraTreesRegressor(
                 n_estimators=self.n_estimators,

@@ -19,7 +19,7 @@ import numpy as np
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext, DefaultController, Transitions
 from dhn.aggregator.exploration import harmonic_temperature
 from dhn.aggregator.fqi import FittedQIteration
-from dhn.aggregator.rule import flat_request_kw
+from dhn.aggregator.rule import DailyEnergy, flat_request_kw
 from dhn.aggregator.state import ARBITRAGE_FEATURES
 
 PEAK_POLICIES = ("daily", "quarter")
@@ -88,7 +88,7 @@ def fit_peak_quarter_q(actions: np.ndarray, x: np.ndarray, u: np.ndarray, c: np.
     return model.fit(x, u, cost, x_next, terminal)
 
 
-class FqiPeakQuarter(DefaultController):
+class FqiPeakQuarter(DailyEnergy, DefaultController):
     """Peak shaving with one CHP power level per quarter-hour: state = the arbitrage state plus the day's
     running maximum of the quarter-hour mean CHP power, cost = the raise of that maximum (see the module
     docstring); refitted every day on every stored transition."""
@@ -107,10 +107,7 @@ class FqiPeakQuarter(DefaultController):
         self.actions = (np.asarray(reference_factors, float) if self.reference
                         else np.linspace(0.0, p_max_kw, n_actions))
         self.reference_kw = 0.0          # today's flat reference request (aggregator.rule.flat_request_kw)
-        self.yesterday: tuple[float, float] | None = None   # (energy kWh of the whole day, mean outdoor C)
-        self.energy_kwh = 0.0            # measured CHP energy so far today
-        self.quarters = 0
-        self.outdoor_c = 0.0             # today's mean outdoor forecast, C
+        self._reset_daily_energy()       # yesterday's energy and today's outdoor forecast (rule.DailyEnergy)
         self.last_action = 0.0           # the action (level or factor) of the current quarter
         self.horizon = horizon  # quarters per day (episode)
         self.spread_floor_kw = 0.1 * p_max_kw  # exploration never dies on a flat early Q (as FqiPeak)
@@ -151,10 +148,7 @@ class FqiPeakQuarter(DefaultController):
     def begin_day(self, ctx: DayContext, x_day: np.ndarray) -> None:
         self.day = ctx.day
         self.running_max_kw = 0.0
-        if self.quarters:
-            self.yesterday = (self.energy_kwh * QUARTERS_PER_DAY / self.quarters, self.outdoor_c)
-        self.energy_kwh, self.quarters = 0.0, 0
-        self.outdoor_c = float(np.mean(ctx.outdoor_c))
+        self._roll_daily_energy(ctx)
         self.p_max_kw = float(ctx.p_max_kw)
         self.reference_kw = flat_request_kw(self.yesterday, self.outdoor_c, self.p_max_kw)
         if not self.greedy or self.model is None:
@@ -178,5 +172,4 @@ class FqiPeakQuarter(DefaultController):
         action = self.last_action if self.reference else u
         self.tuples.add(self.state(x, m), action, c, power_kw, self.state(x_next, m_next), self.day)
         self.running_max_kw = m_next
-        self.energy_kwh += float(power_kw) * 0.25
-        self.quarters += 1
+        self._count_energy(power_kw)

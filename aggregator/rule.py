@@ -54,7 +54,30 @@ def flat_request_kw(yesterday: tuple[float, float] | None, outdoor_today_c: floa
     return degree_day_power_kw(e / 24.0, t_out, outdoor_today_c, p_max_kw)
 
 
-class RuleController(DefaultController):
+class DailyEnergy:
+    """Yesterday's whole-day CHP energy and today's mean outdoor forecast, kept as plain attributes (so a
+    controller's to_state records them): `energy_kwh` and `quarters` measured so far today, `yesterday` =
+    (energy kWh scaled to a whole day, mean outdoor C) or None, `outdoor_c` today's mean forecast."""
+
+    def _reset_daily_energy(self) -> None:
+        self.energy_kwh, self.quarters = 0.0, 0
+        self.yesterday: tuple[float, float] | None = None
+        self.outdoor_c = 0.0
+
+    def _roll_daily_energy(self, ctx: DayContext) -> None:
+        """At midnight: today's measurements become yesterday's; today's outdoor forecast is read."""
+        if self.quarters:
+            self.yesterday = (self.energy_kwh * QUARTERS_PER_DAY / self.quarters, self.outdoor_c)
+        self.energy_kwh, self.quarters = 0.0, 0
+        self.outdoor_c = float(np.mean(ctx.outdoor_c))
+
+    def _count_energy(self, power_kw: float) -> None:
+        """A quarter-hour of measured CHP power."""
+        self.energy_kwh += float(power_kw) * 0.25
+        self.quarters += 1
+
+
+class RuleController(DailyEnergy, DefaultController):
     """The rule-based baseline for `objective` ("arbitrage" or "peak"); see the module doc."""
 
     name = "rule"
@@ -66,26 +89,20 @@ class RuleController(DefaultController):
             raise ValueError(f"rule: unknown objective {objective!r}")
         self.p_max_kw = float(p_max_kw)
         self.objective = objective
-        self._energy_kwh = 0.0          # measured CHP energy so far today
-        self._quarters = 0
-        self._yesterday: tuple[float, float] | None = None   # (energy kWh, mean outdoor C)
-        self._outdoor_c = 0.0
+        self._reset_daily_energy()
         self.on = np.zeros(QUARTERS_PER_DAY, dtype=bool)
         self.flat_kw = 0.0
         self.log: list[dict] = []
 
     def begin_day(self, ctx: DayContext, x_day: np.ndarray) -> None:
-        if self._quarters:
-            self._yesterday = (self._energy_kwh * QUARTERS_PER_DAY / self._quarters, self._outdoor_c)
-        self._energy_kwh, self._quarters = 0.0, 0
-        self._outdoor_c = float(np.mean(ctx.outdoor_c))
+        self._roll_daily_energy(ctx)
         self.p_max_kw = float(ctx.p_max_kw)
         if self.objective == "arbitrage":
-            share = FIRST_DAY_SHARE if self._yesterday is None else energy_share(self._yesterday[0], self.p_max_kw)
+            share = FIRST_DAY_SHARE if self.yesterday is None else energy_share(self.yesterday[0], self.p_max_kw)
             self.on = cheapest_quarters(ctx.lam_eur_mwh, share)
             self.log.append({"day": ctx.day, "share": share})
         else:
-            self.flat_kw = flat_request_kw(self._yesterday, self._outdoor_c, self.p_max_kw)
+            self.flat_kw = flat_request_kw(self.yesterday, self.outdoor_c, self.p_max_kw)
             self.log.append({"day": ctx.day, "flat_kw": self.flat_kw})
 
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
@@ -94,5 +111,4 @@ class RuleController(DefaultController):
         return self.p_max_kw if self.on[quarter] else 0.0
 
     def end_quarter(self, quarter: int, x, u, power_kw: float, x_next) -> None:
-        self._energy_kwh += float(power_kw) * 0.25
-        self._quarters += 1
+        self._count_energy(power_kw)

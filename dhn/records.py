@@ -309,3 +309,21 @@ def _document(doc: str | bytes, kind: str | None, where: str):
     if kind is not None and d.get("kind") != kind:
         raise RecordError(f"{where}: a {d.get('kind')!r} record, expected {kind!r}")
     return d["data"]
+
+
+class SummaryFileError(ValueError):
+    """A run folder's summary.json that is missing, not JSON or not a JSON object; the message names the file."""
+
+
+def read_summary(run_dir: Path) -> dict:
+    """RUN_DIR/summary.json as a dict (the run folder's index, launch/summary.py writes it)."""
+    sp = Path(run_dir) / "summary.json"
+    try:
+        s = json.loads(sp.read_text())
+    except FileNotFoundError:
+        raise SummaryFileError(f"{sp}: not found (not a finished run folder of dhn simulate or dhn swarm)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise SummaryFileError(f"{sp}: malformed JSON ({e})") from None
+    if not isinstance(s, dict):
+        raise SummaryFileError(f"{sp}: expected a JSON object")
+    return s

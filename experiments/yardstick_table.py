@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dhn.records import SummaryFileError, read_summary
+
 ARMS = ("default", "rule", "fqi", "mpc", "bound")
 
 
@@ -27,11 +29,9 @@ def arm_measures(run: Path) -> dict[str, dict]:
     """{arm: {saving_pct, strict_share, matched_share, M, kh_per_building_day}} of one run folder."""
     sp = run / "summary.json"
     try:
-        s = json.loads(sp.read_text())
-    except FileNotFoundError:
-        raise RunFolderError(f"{sp}: not found") from None
-    except json.JSONDecodeError as e:
-        raise RunFolderError(f"{sp}: not JSON ({e})") from None
+        s = read_summary(run)
+    except SummaryFileError as e:
+        raise RunFolderError(str(e)) from None
     b = s.get("bound")
     if not b or "arms" not in b:
         raise RunFolderError(f"{sp}: no key 'bound' with 'arms' (an fqi arbitrage run with the bound?)")

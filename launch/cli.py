@@ -8,24 +8,9 @@ import logging
 import sys
 from pathlib import Path
 
+from dhn.args import band_arg, date_arg
+
 EXIT_BAD_INPUT = 2
-
-
-def _date(s: str) -> dt.date:
-    try:
-        return dt.date.fromisoformat(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected YYYY-MM-DD, got {s!r}") from None
-
-
-def _band(s: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in s.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected LO,HI in C, got {s!r}") from None
-    if not lo < hi:
-        raise argparse.ArgumentTypeError(f"expected LO < HI, got {s!r}")
-    return lo, hi
 
 
 def _run_physics(a) -> dict:
@@ -46,7 +31,7 @@ def _run_options(p: argparse.ArgumentParser, out_required: bool = True) -> None:
     p.add_argument("--controller", choices=("default", "random", "rule", "fqi"), default="default")
     p.add_argument("--objective", choices=("arbitrage", "peak"), default="arbitrage")
     p.add_argument("--days", type=int, default=1)
-    p.add_argument("--start", type=_date, default=dt.date(2014, 1, 1))
+    p.add_argument("--start", type=date_arg, default=dt.date(2014, 1, 1))
     p.add_argument("--buildings", type=int, default=None, help="buildings in the 4-street layout (default 100)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--data", type=Path, default=None, help="folder laid out like shared/data/belgium-2014")
@@ -56,7 +41,7 @@ def _run_options(p: argparse.ArgumentParser, out_required: bool = True) -> None:
     p.add_argument("--no-mpc", action="store_true", help="skip the perfect-foresight MPC yardstick")
     p.add_argument("--heating", choices=("radiator", "floor"), default=None,
                    help="the buildings' heating system (default: the scenario's, radiators)")
-    p.add_argument("--band", type=_band, default=None, metavar="LO,HI",
+    p.add_argument("--band", type=band_arg, default=None, metavar="LO,HI",
                    help="comfort band in C of the agents, the bound and every comfort figure (default 19.5,20.5)")
     p.add_argument("--no-bound", action="store_true", help="fqi runs: skip the per-building perfect-foresight bound")
     p.add_argument("--bound-replay", action="store_true",

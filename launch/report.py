@@ -9,7 +9,6 @@ is a one-line error naming it, exit code 2; any other missing piece only drops w
 from __future__ import annotations
 
 import datetime as dt
-import json
 import math
 import os
 import sys
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from dhn.clock import QUARTERS_PER_DAY
+from dhn.records import SummaryFileError, read_summary
 
 EXIT_BAD_INPUT = 2
 Q_H = 0.25
@@ -258,14 +258,10 @@ def load_run(run_dir: Path) -> RunData:
     if not run_dir.is_dir():
         raise ReportInputError(f"{run_dir}: no such run folder")
     sp = run_dir / "summary.json"
-    if not sp.is_file():
-        raise ReportInputError(f"{sp}: missing (not a finished run folder)")
     try:
-        summary = json.loads(sp.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ReportInputError(f"{sp}: malformed JSON ({e})") from None
-    if not isinstance(summary, dict):
-        raise ReportInputError(f"{sp}: expected a JSON object")
+        summary = read_summary(run_dir)
+    except SummaryFileError as e:
+        raise ReportInputError(str(e)) from None
     rows = summary.get("daily")
     if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
         raise ReportInputError(f"{sp}: field 'daily' must be a non-empty list of objects")

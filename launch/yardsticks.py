@@ -15,6 +15,7 @@ import numpy as np
 from dhn.aggregator import bound as B
 from dhn.aggregator.controllers import DefaultController
 from dhn.aggregator.costs import metric_m, quarter_cost_eur
+from dhn.progress import Progress
 
 log = logging.getLogger(__name__)
 QUARTERS_PER_DAY = 96
@@ -55,21 +56,29 @@ def least_loss_kw(*arms) -> np.ndarray:
 
 
 def arbitrage_bound(plant, inputs, start_row: int, days: int, band_c, lam: np.ndarray, loss_arms,
-                    matched: bool = True) -> B.BoundResult:
+                    matched: bool = True, progress: bool = False) -> B.BoundResult:
     """Solve the run's bound from the plant's initial state: strict on every day; the comfort-price grid
     over the share window only, chained from the strict bound's state at the window's first midnight
-    (outside the window every price keeps the strict solution)."""
+    (outside the window every price keeps the strict solution). `progress`: a bar per building on stderr."""
     loss_kw = least_loss_kw(*loss_arms)
     sc = plant.scenario
     x0 = np.stack([plant.air_c, plant.envelope_c, plant.heating_c]).astype(float)
     common = dict(p_max_kw=sc.chp.max_thermal_kw, dt_s=plant.dt_s, supply_c=sc.chp.supply_temp_c)
-    res = B.solve_bound(plant.b, inputs, start_row, days, x0, band_c, lam, loss_kw, mu_grid=(), **common)
-    if not matched:
-        return res
+    n_b = plant.b.n
     w = share_window(days)
+    frac = len(B.MU_GRID_EUR_PER_KH) * (w.stop - w.start) / days if matched else 0.0   # per building, in strict ones
+    bar = Progress(round(n_b * (1 + frac)), f"bound {n_b} buildings x {days} days", enabled=progress)
+    res = B.solve_bound(plant.b, inputs, start_row, days, x0, band_c, lam, loss_kw, mu_grid=(),
+                        progress=bar.update, **common)
+    if not matched:
+        bar.close()
+        return res
     sl = slice(w.start * QUARTERS_PER_DAY, w.stop * QUARTERS_PER_DAY)
+    done = n_b
     win = B.solve_bound(plant.b, inputs, start_row + sl.start, w.stop - w.start, res.midnight_states[w.start],
-                        band_c, lam[sl], loss_kw[sl], with_strict=False, **common)
+                        band_c, lam[sl], loss_kw[sl], with_strict=False,
+                        progress=lambda i: bar.update(done + frac * i), **common)
+    bar.close()
     for mu in win.mu_eur_per_kh:
         res.heat_kw[mu] = res.heat_kw[res.strict].copy()
         res.kh[mu] = res.kh[res.strict].copy()
@@ -84,7 +93,7 @@ def arbitrage_bound(plant, inputs, start_row: int, days: int, band_c, lam: np.nd
 
 
 def peak_bound_days(plant, inputs, start_row: int, days: int, midnight: np.ndarray, band_c,
-                    default_arm, iterations: int = 3) -> tuple[np.ndarray, float]:
+                    default_arm, iterations: int = 3, progress: bool = False) -> tuple[np.ndarray, float]:
     """The peak bound of every day (aggregator.bound.peak_bound_kw) from the default's midnight states,
     each day ending with at least the default's stored heat; returns (kW per day, solve s)."""
     t0 = time.perf_counter()
@@ -95,11 +104,14 @@ def peak_bound_days(plant, inputs, start_row: int, days: int, midnight: np.ndarr
            for i in range(plant.b.n)]
     wts = [B.stored_heat_weights(plant.b, i) for i in range(plant.b.n)]
     out = np.full(days, np.nan)
+    bar = Progress(days, f"peak bound {plant.b.n} buildings x {days} days", enabled=progress)
     for d in range(days):
         t = d * QUARTERS_PER_DAY
         lps = [B.condense(qm, t, QUARTERS_PER_DAY, midnight[d, :, i]) for i, qm in enumerate(qms)]
         end = [(wts[i], float(wts[i] @ midnight[d + 1, :, i])) for i in range(plant.b.n)]
         out[d], _ = B.peak_bound_kw(lps, band_c, loss_kw[t:t + QUARTERS_PER_DAY], end, iterations)
+        bar.update(d + 1)
+    bar.close()
     return out, time.perf_counter() - t0
 
 
@@ -209,7 +221,8 @@ def run_yardsticks(cfg, scenario, inputs, start_row: int, arms: dict, controller
     midnight = np.stack(ctl.states)
     plant = make_plant(cfg, scenario, inputs, start_row)
     if cfg.objective == "peak":
-        peaks, solve_s = peak_bound_days(plant, inputs, start_row, days, midnight, cfg.band_c, arms["default"])
+        peaks, solve_s = peak_bound_days(plant, inputs, start_row, days, midnight, cfg.band_c, arms["default"],
+                                         progress=getattr(cfg, "progress", False))
         for d, row in enumerate(daily):
             row["bound_peak_kw"] = float(peaks[d])
         base = np.array([float(np.max(arms["default"].chp_kw[d * 96:(d + 1) * 96])) for d in range(days)])
@@ -223,7 +236,7 @@ def run_yardsticks(cfg, scenario, inputs, start_row: int, arms: dict, controller
                          "mean_peak_kw": float(np.nanmean(peaks[w]))}
         return more
     res = arbitrage_bound(plant, inputs, start_row, days, cfg.band_c, lam, arms.values(),
-                          matched=getattr(cfg, "bound_matched", True))
+                          matched=getattr(cfg, "bound_matched", True), progress=getattr(cfg, "progress", False))
     day_cost = res.day_cost_eur()
     for d, row in enumerate(daily):
         row["bound_cost_eur"] = float(day_cost[d])

@@ -3,6 +3,7 @@ import datetime as dt
 import itertools
 
 import numpy as np
+import pytest
 
 from dhn.aggregator import bound as B
 from dhn.aggregator.costs import thermal_price_eur_mwh
@@ -118,3 +119,48 @@ def test_days_to_learn_and_the_share_window():
     assert days_to_learn((saving, bound_saving)) == 30          # block 20-29: 50 % against the final 60 %
     assert days_to_learn((saving[:45], bound_saving[:45])) is None
     assert share_window(80) == slice(40, 80) and share_window(30) == slice(0, 30)
+
+
+def test_condense_kernel_matches_the_matrix_products():
+    plant, inputs, sc, row = _plant()
+    x0 = np.stack([plant.air_c, plant.envelope_c, plant.heating_c])
+    qm = B.quarter_models(plant.b, 1, inputs, row, 2 * 96, plant.dt_s, sc.chp.supply_temp_c)
+    for t0 in (0, 96 - 7):
+        fast, ref = B.condense(qm, t0, 96, x0[:, 1]), B._condense_reference(qm, t0, 96, x0[:, 1])
+        for f in ("t_free", "t_gain", "h_free", "h_gain", "e_free", "e_gain", "g_kw_k", "x0"):
+            assert np.allclose(getattr(fast, f), getattr(ref, f), rtol=1e-12, atol=1e-12), f
+    with pytest.raises(ValueError, match="outside"):
+        B.condense(qm, 96 + 7, 96, x0[:, 1])
+
+
+def _linprog_day(d, band, lam, mu, w, value):
+    """The building-day LP written out for scipy's linprog: one-sided rows, one slack per checked instant."""
+    from scipy.optimize import linprog
+    n, P = d.n, d.points
+    m = n * P
+    h_prev_free = np.r_[d.x0[2], d.h_free[:-1]]
+    h_prev_gain = np.vstack([np.zeros((1, n)), d.h_gain[:-1]])
+    lim_a = np.eye(n) + 0.5 * d.g_kw_k[:, None] * (h_prev_gain + d.h_gain)
+    lim_b = d.g_kw_k * (d.supply_c - 0.5 * (h_prev_free + d.h_free))
+    e = np.vstack([-np.eye(m), -np.eye(m), np.zeros((n, m))])
+    a = np.hstack([np.vstack([d.t_gain, -d.t_gain, lim_a]), e])
+    b = np.r_[band[1] - d.t_free, d.t_free - band[0], lim_b]
+    c = np.r_[lam / 4000.0 - value * (w @ d.e_gain), np.full(m, mu * 0.25 / P)]
+    res = linprog(c, A_ub=a, b_ub=b, bounds=(0.0, None), method="highs")
+    return res.fun
+
+
+def test_highs_day_lp_has_linprogs_optimum():
+    """The reused HiGHS instance (ranged rows, a warming and a cooling slack per instant) reaches the optimum
+    scipy's linprog finds on the LP written out with one-sided rows, strict and at a comfort price."""
+    plant, inputs, sc, row = _plant()
+    x0 = np.stack([plant.air_c, plant.envelope_c, plant.heating_c])
+    lam = thermal_price_eur_mwh(inputs.price_eur_mwh[row:row + 96], sc.chp.gas_eur_mwh, sc.chp.eta, sc.chp.phi)
+    value = float(lam.mean()) / 1000.0 / 3.6e6
+    for i in range(plant.b.n):
+        d = B.condense(B.quarter_models(plant.b, i, inputs, row, 96, plant.dt_s, sc.chp.supply_temp_c), 0, 96, x0[:, i])
+        w = B.stored_heat_weights(plant.b, i)
+        for mu in (0.03, B.STRICT_EUR_PER_KH):
+            q, kh, x_end = B.solve_day(d, (19.5, 20.5), lam, mu, w, None, value)
+            ours = float(lam @ q) / 4000.0 - value * float(w @ (x_end - d.e_free)) + mu * float(kh.sum())
+            assert np.isclose(ours, _linprog_day(d, (19.5, 20.5), lam, mu, w, value), rtol=1e-7, atol=1e-7)

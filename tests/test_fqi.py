@@ -436,3 +436,26 @@ def test_q_spread_and_temperature_scaling():
     assert absolute_temperature(0.0, 3.0) == 0.0
     assert absolute_temperature(1.0, 0.0) == np.inf
     assert absolute_temperature(harmonic_temperature(1, 2.0), 3.0) == 3.0
+
+
+def test_the_false_delayed_warning_is_dropped_while_a_worker_has_emptied_the_filters():
+    """sklearn warns "delayed should be used with Parallel" when a forest worker has just emptied the
+    process-wide filter list (so no filter can hide it); the fit's showwarning hook drops that one warning,
+    shows every other, and is gone after the fit."""
+    import warnings
+
+    from sklearn.utils.parallel import delayed
+
+    from dhn.aggregator import fqi
+    wrapped, args, kwargs = delayed(abs)(-3)          # called outside Parallel: sklearn's wrapper warns
+    seen = []
+    with warnings.catch_warnings():
+        warnings.resetwarnings()                       # what a forest worker leaves behind
+        warnings.simplefilter("always")
+        warnings.showwarning = lambda message, *rest, **kw: seen.append(str(message))
+        with fqi._drop_delayed_warning():
+            assert wrapped(*args, **kwargs) == 3
+            warnings.warn("another warning", UserWarning, stacklevel=1)
+        wrapped(*args, **kwargs)
+    assert seen[0] == "another warning"
+    assert len(seen) == 2 and "should be used with" in seen[1]

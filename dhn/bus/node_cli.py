@@ -13,24 +13,12 @@ import logging
 import sys
 from pathlib import Path
 
+from dhn.args import band_arg, date_arg
 from dhn.bus.keys import DEFAULT_PREFIX
 from dhn.bus.messages import CONTROLLERS
 from dhn.bus.session import DEFAULT_ENDPOINT, env_default
 
 LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
-
-
-def parse_date(s: str) -> dt.date:
-    """A YYYY-MM-DD option value."""
-    return dt.date.fromisoformat(s)
-
-
-def parse_band(s: str) -> tuple[float, float]:
-    """--band LO,HI (C)."""
-    lo, hi = (float(v) for v in s.split(","))
-    if not lo < hi:
-        raise ValueError(f"--band: expected LO < HI, got {s!r}")
-    return lo, hi
 
 
 def add_run_args(ap: argparse.ArgumentParser) -> None:
@@ -42,14 +30,14 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--peak-policy", choices=("daily", "quarter"), default=env_default("PEAK_POLICY", None),
                     help="peak objective: one power level per day or per quarter-hour (default: dhn.aggregator.peak's)")
     ap.add_argument("--days", type=int, default=env_default("DAYS", 1, int))
-    ap.add_argument("--start", type=parse_date, default=env_default("START", dt.date(2014, 1, 1), parse_date))
+    ap.add_argument("--start", type=date_arg, default=env_default("START", dt.date(2014, 1, 1), date_arg))
     ap.add_argument("--buildings", type=int, default=env_default("BUILDINGS", None, int))
     ap.add_argument("--seed", type=int, default=env_default("SEED", 0, int))
     ap.add_argument("--data", type=Path, default=env_default("DATA", None, Path))
     ap.add_argument("--scenario", type=Path, default=env_default("SCENARIO", None, Path))
     ap.add_argument("--heating", choices=("radiator", "floor"), default=env_default("HEATING", None),
                     help="the buildings' heating system (default: the scenario's)")
-    ap.add_argument("--band", type=parse_band, default=env_default("BAND", None, parse_band), metavar="LO,HI",
+    ap.add_argument("--band", type=band_arg, default=env_default("BAND", None, band_arg), metavar="LO,HI",
                     help="the run's comfort band in C (default 19.5,20.5; the plant hands it to the agents)")
     ap.add_argument("--plant-dt", type=float, default=env_default("PLANT_DT", 60.0, float))
     ap.add_argument("--dispatch-dt", type=float, default=env_default("DISPATCH_DT", 60.0, float))

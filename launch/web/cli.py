@@ -4,13 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from dhn.args import band_arg
 from dhn.launch.web.model import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
-
-
-def band_arg(s: str) -> tuple[float, float]:
-    """`--band LO,HI` (C, LO < HI) as parsed by every dhn command."""
-    from dhn.launch.cli import _band
-    return _band(s)
 
 
 def add_web_arguments(p: argparse.ArgumentParser) -> None:

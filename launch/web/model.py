@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import collections
 import datetime as dt
-import json
 import math
 import threading
 import time
 from pathlib import Path
 
 from dhn.bus import security
+from dhn.records import SummaryFileError, read_summary
 
 DAY_S = 86400.0
 HISTORY_COLUMNS = ("x", "chp_kw", "setpoint_kw", "price_eur_mwh", "lambda_eur_mwh", "day_peak_kw", "min_air_c",
@@ -308,11 +308,9 @@ def run_replay(run_dir: Path) -> dict:
     run_dir = Path(run_dir)
     sp = run_dir / "summary.json"
     try:
-        s = json.loads(sp.read_text())
-    except FileNotFoundError:
-        raise RunFolderError(f"--run: {sp} not found (not a run folder of dhn simulate or dhn swarm)") from None
-    except json.JSONDecodeError as e:
-        raise RunFolderError(f"--run: {sp}: not JSON ({e})") from None
+        s = read_summary(run_dir)
+    except SummaryFileError as e:
+        raise RunFolderError(f"--run: {e}") from None
     for key in ("controller", "objective", "start", "days"):
         if key not in s:
             raise RunFolderError(f"--run: {sp}: missing key {key!r}")
