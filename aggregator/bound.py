@@ -31,7 +31,9 @@ stored heat (issue 15's "energy-neutral" LP) keeps the bound's storage at the de
 level and misses what running colder saves (the MPC beat it on an 8-building run); "at least the
 start energy" is infeasible when the weather cools, and a free end drains storage every day. The
 chained day LPs are feasible plans on the model, so the chain can only cost more than the whole-run
-optimum by what its midnight valuation gets wrong.
+optimum by what its midnight valuation gets wrong. Each building-day is condensed on its 96 heat values
+(`condense`, a numba kernel) and solved by one reused HiGHS instance (`_DaySolver`): 8,265 strict LPs of
+100 buildings x 80 days in about a minute (bench/bench_bound.py).
 
 Comfort: a slack e >= 0 per checked instant, lo - e <= T_air <= hi + e; its K h are
 e x 0.25 h / POINTS. The strict bound prices them at `STRICT_EUR_PER_KH` (the least comfort

@@ -37,6 +37,8 @@ def main() -> int:
     ap.add_argument("--tau0", type=float, default=None)
     ap.add_argument("--reference", action="store_true",
                     help="actions as factors of the peak rule's flat request (aggregator.peak.REFERENCE_FACTORS)")
+    ap.add_argument("--factors", type=lambda v: tuple(float(f) for f in v.split(",")), default=None,
+                    metavar="F1,F2,...", help="with --reference: these factors instead of REFERENCE_FACTORS")
     ap.add_argument("--carry-discount", type=float, default=None)
     ap.add_argument("--rule-feedback", type=float, default=None, metavar="KW_PER_K",
                     help="probe the peak rule instead of the learner, its flat request corrected every quarter by "
@@ -53,7 +55,7 @@ def main() -> int:
     kw = {k: v for k, v in (("headroom_weight", a.headroom_weight), ("tau0", a.tau0),
                             ("carry_discount", a.carry_discount)) if v is not None}
     if a.reference:
-        kw["reference_factors"] = REFERENCE_FACTORS
+        kw["reference_factors"] = a.factors or REFERENCE_FACTORS
     if a.rule_feedback is not None:
         kw = {"rule_feedback_kw_per_k": a.rule_feedback}
         ctl = feedback_rule(scenario.chp.max_thermal_kw, a.rule_feedback, sum(cfg.band_c) / 2)

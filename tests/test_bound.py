@@ -164,3 +164,19 @@ def test_highs_day_lp_has_linprogs_optimum():
             q, kh, x_end = B.solve_day(d, (19.5, 20.5), lam, mu, w, None, value)
             ours = float(lam @ q) / 4000.0 - value * float(w @ (x_end - d.e_free)) + mu * float(kh.sum())
             assert np.isclose(ours, _linprog_day(d, (19.5, 20.5), lam, mu, w, value), rtol=1e-7, atol=1e-7)
+
+
+def test_the_bound_phase_shows_its_progress(capsys):
+    """`dhn simulate --controller fqi` solves the bound after its arms; the phase prints a bar with an ETA."""
+    from types import SimpleNamespace
+
+    from dhn.launch.yardsticks import arbitrage_bound
+    plant, inputs, sc, row = _plant()
+    lam = thermal_price_eur_mwh(inputs.price_eur_mwh[row:row + 2 * 96], sc.chp.gas_eur_mwh, sc.chp.eta, sc.chp.phi)
+    arm = SimpleNamespace(pipe_loss_kwh=np.zeros(2 * 96))
+    res = arbitrage_bound(plant, inputs, row, 2, (19.5, 20.5), np.asarray(lam), [arm], progress=True)
+    err = capsys.readouterr().err
+    assert "bound 2 buildings x 2 days" in err and "100.0%" in err and "ETA" in err
+    assert res.solves == 2 * 2 * (1 + len(B.MU_GRID_EUR_PER_KH))     # strict, then the grid over both days
+    arbitrage_bound(plant, inputs, row, 2, (19.5, 20.5), np.asarray(lam), [arm])
+    assert capsys.readouterr().err == ""
