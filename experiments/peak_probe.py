@@ -16,13 +16,13 @@ import numpy as np
 REAL_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "belgium-2014"
 """The Belgian 2014 data beside the checkout (--data default)."""
 
-def feedback_rule(p_max_kw: float, kw_per_k: float, mid_c: float):
-    """The peak rule (aggregator.rule) with its flat request corrected by kw_per_k x (mid_c - mean air)."""
+def feedback_rule(p_max_kw: float, kw_per_k: float, mid_c: float, scale: float = 1.0):
+    """The peak rule (aggregator.rule), its flat request times `scale` plus kw_per_k x (mid_c - mean air)."""
     from dhn.aggregator.rule import RuleController
 
     class FeedbackRule(RuleController):
         def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
-            return float(np.clip(self.flat_kw + kw_per_k * (mid_c - float(x[1])), 0.0, self.p_max_kw))
+            return float(np.clip(scale * self.flat_kw + kw_per_k * (mid_c - float(x[1])), 0.0, self.p_max_kw))
 
     return FeedbackRule(p_max_kw, "peak")
 
@@ -43,6 +43,8 @@ def main() -> int:
     ap.add_argument("--rule-feedback", type=float, default=None, metavar="KW_PER_K",
                     help="probe the peak rule instead of the learner, its flat request corrected every quarter by "
                          "KW_PER_K x (band middle - mean air) (0: the shipped rule)")
+    ap.add_argument("--rule-scale", type=float, default=1.0, metavar="S",
+                    help="with --rule-feedback: the flat request times S")
     ap.add_argument("--base", type=Path, required=True, help="a run folder whose default arm covers these days")
     a = ap.parse_args()
     from dhn.aggregator.peak import REFERENCE_FACTORS, FqiPeakQuarter
@@ -57,8 +59,8 @@ def main() -> int:
     if a.reference:
         kw["reference_factors"] = a.factors or REFERENCE_FACTORS
     if a.rule_feedback is not None:
-        kw = {"rule_feedback_kw_per_k": a.rule_feedback}
-        ctl = feedback_rule(scenario.chp.max_thermal_kw, a.rule_feedback, sum(cfg.band_c) / 2)
+        kw = {"rule_feedback_kw_per_k": a.rule_feedback, "rule_scale": a.rule_scale}
+        ctl = feedback_rule(scenario.chp.max_thermal_kw, a.rule_feedback, sum(cfg.band_c) / 2, a.rule_scale)
     else:
         ctl = FqiPeakQuarter(scenario.chp.max_thermal_kw, a.seed, **kw)
     bar = Progress(a.days * 96, "probe", enabled=True)
