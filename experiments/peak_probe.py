@@ -27,6 +27,27 @@ def feedback_rule(p_max_kw: float, kw_per_k: float, mid_c: float, scale: float =
     return FeedbackRule(p_max_kw, "peak")
 
 
+def lookahead_bids(horizon_h: float, tau_h: float, dispatch_dt_s: float = 60.0) -> None:
+    """Patch the in-process agents (dhn.agents.pool.AgentPool.bids) to bid on T + H dT/dt, dT/dt each building's
+    exponential mean slope of its own air temperature (a local, model-free forecast; probe only)."""
+    from dhn.agents import pool
+    from dhn.agents.tcl import corner_priority, expected_flow_kg_s
+    alpha = dispatch_dt_s / (tau_h * 3600.0)
+
+    def bids(self, r):
+        air = np.asarray(r.air_c, float)
+        prev = getattr(self, "_prev_air", None)
+        slope = getattr(self, "_slope", np.zeros_like(air))
+        if prev is not None:
+            slope = (1.0 - alpha) * slope + alpha * (air - prev) / dispatch_dt_s
+        self._prev_air, self._slope = air.copy(), slope
+        self.corner = corner_priority(air + horizon_h * 3600.0 * slope, *self.band_c)
+        self.flow = expected_flow_kg_s(r.outdoor_c, self.design_heat_kw, self.nominal_supply_c)
+        return self.corner, self.flow
+
+    pool.AgentPool.bids = bids
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=REAL_DATA)
@@ -45,6 +66,10 @@ def main() -> int:
                          "KW_PER_K x (band middle - mean air) (0: the shipped rule)")
     ap.add_argument("--rule-scale", type=float, default=1.0, metavar="S",
                     help="with --rule-feedback: the flat request times S")
+    ap.add_argument("--bid-lookahead-h", type=float, default=0.0, metavar="H",
+                    help="probe bids on each building's air H hours ahead along its own recent slope "
+                         "(an exponential mean of dT/dt over --slope-tau-h); 0: the shipped bids")
+    ap.add_argument("--slope-tau-h", type=float, default=0.5)
     ap.add_argument("--base", type=Path, required=True, help="a run folder whose default arm covers these days")
     a = ap.parse_args()
     from dhn.aggregator.peak import REFERENCE_FACTORS, FqiPeakQuarter
@@ -54,6 +79,8 @@ def main() -> int:
     cfg = RunConfig(controller="fqi", objective="peak", days=a.days, start=a.start, out=a.base, seed=a.seed,
                     data=a.data)
     inputs, scenario, start_row = prepare(cfg)
+    if a.bid_lookahead_h:
+        lookahead_bids(a.bid_lookahead_h, a.slope_tau_h, cfg.dispatch_dt_s)
     kw = {k: v for k, v in (("headroom_weight", a.headroom_weight), ("tau0", a.tau0),
                             ("carry_discount", a.carry_discount)) if v is not None}
     if a.reference:
@@ -63,6 +90,8 @@ def main() -> int:
         ctl = feedback_rule(scenario.chp.max_thermal_kw, a.rule_feedback, sum(cfg.band_c) / 2, a.rule_scale)
     else:
         ctl = FqiPeakQuarter(scenario.chp.max_thermal_kw, a.seed, **kw)
+    if a.bid_lookahead_h:
+        kw = {**kw, "bid_lookahead_h": a.bid_lookahead_h, "slope_tau_h": a.slope_tau_h}
     bar = Progress(a.days * 96, "probe", enabled=True)
     arm = run_arm(make_plant(cfg, scenario, inputs, start_row), ctl, a.days, cfg.dispatch_dt_s, bar)
     bar.close()
