@@ -226,30 +226,6 @@ def condense(qm: QuarterModels, t0: int, n: int, x0: np.ndarray) -> DayLp:
     return DayLp(t_free, t_gain, h_free, h_gain, e_free, e_gain, qm.g_kw_k[t0:t0 + n], qm.supply_c, x0)
 
 
-def _condense_reference(qm: QuarterModels, t0: int, n: int, x0: np.ndarray) -> DayLp:
-    """condense written with numpy's matrix products (the tests check the kernel against it)."""
-    P = qm.pa.shape[1]
-    x = np.asarray(x0, float).copy()
-    sens = np.zeros((3, n))
-    t_free = np.empty(n * P)
-    t_gain = np.zeros((n * P, n))
-    h_free = np.empty(n)
-    h_gain = np.zeros((n, n))
-    for t in range(n):
-        r = t0 + t
-        for p in range(P):
-            k = t * P + p
-            t_free[k] = qm.pa[r, p] @ x + qm.pw[r, p]
-            t_gain[k] = qm.pa[r, p] @ sens
-            t_gain[k, t] += qm.pb[r, p]
-        x = qm.a[r] @ x + qm.w[r]
-        sens = qm.a[r] @ sens
-        sens[:, t] += qm.b[r]
-        h_free[t] = x[HEAT]
-        h_gain[t] = sens[HEAT]
-    return DayLp(t_free, t_gain, h_free, h_gain, x, sens, qm.g_kw_k[t0:t0 + n], qm.supply_c, np.asarray(x0, float))
-
-
 def _colwise(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """CSC (start, index, value) of the dense matrix a, its zeros left out."""
     at = np.ascontiguousarray(a.T)                # row j of at is column j of a
@@ -302,6 +278,17 @@ def _solver() -> _DaySolver:
     return _SOLVERS.s
 
 
+def heat_limit_rows(d: DayLp) -> tuple[np.ndarray, np.ndarray]:
+    """The substation's heat limit as rows A Q <= b: Q_t + g_t (Th_{t-1} + Th_t) / 2 <= g_t T_s, with Th_{-1}
+    the start value (the heating node's mean over the quarter, linear in Q)."""
+    n = d.n
+    h_prev_free = np.r_[d.x0[HEAT], d.h_free[:-1]]
+    h_prev_gain = np.vstack([np.zeros((1, n)), d.h_gain[:-1]])
+    lim_a = np.eye(n) + 0.5 * d.g_kw_k[:, None] * (h_prev_gain + d.h_gain)
+    lim_b = d.g_kw_k * (d.supply_c - 0.5 * (h_prev_free + d.h_free))
+    return lim_a, lim_b
+
+
 def solve_day(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu_eur_per_kh: float | None,
               end_weights: np.ndarray | None = None, end_min_j: float | None = None,
               end_value_eur_per_j: float = 0.0):
@@ -313,12 +300,7 @@ def solve_day(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu
     slack columns per row, warming and cooling, priced mu per K h), the heat limit, the end condition."""
     n, P = d.n, d.points
     lo, hi = band_c
-    # heat limit: Q_t + g_t (Th_{t-1} + Th_t) / 2 <= g_t T_s, with Th_{-1} the start value
-    h_prev_free = np.r_[d.x0[HEAT], d.h_free[:-1]]
-    h_prev_gain = np.vstack([np.zeros((1, n)), d.h_gain[:-1]])
-    g = d.g_kw_k[:, None]
-    lim_a = np.eye(n) + 0.5 * g * (h_prev_gain + d.h_gain)
-    lim_b = d.g_kw_k * (d.supply_c - 0.5 * (h_prev_free + d.h_free))
+    lim_a, lim_b = heat_limit_rows(d)
     rows = [d.t_gain, lim_a]
     row_lo = [lo - d.t_free, np.full(n, -np.inf)]
     row_hi = [hi - d.t_free, lim_b]
@@ -337,9 +319,11 @@ def solve_day(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu
     if x is None:
         return None
     q = np.maximum(x[:n], 0.0)
-    air = d.t_free + d.t_gain @ q
-    outside = np.maximum(lo - air, 0.0) + np.maximum(air - hi, 0.0)
-    kh = np.zeros(n) if mu_eur_per_kh is None else outside.reshape(n, P).sum(axis=1) * QUARTER_H / P
+    kh = np.zeros(n)
+    if m:
+        air = d.t_free + d.t_gain @ q
+        outside = np.maximum(lo - air, 0.0) + np.maximum(air - hi, 0.0)
+        kh = outside.reshape(n, P).sum(axis=1) * QUARTER_H / P
     return q, kh, d.e_free + d.e_gain @ q
 
 
@@ -469,12 +453,10 @@ def peak_bound_exact_kw(bld, inputs, row0: int, x0: np.ndarray, band_c: tuple[fl
     nv = R + m
     blocks, rhs = [], []
     for i, d in enumerate(days):
-        h_prev_free = np.r_[d.x0[HEAT], d.h_free[:-1]]
-        h_prev_gain = np.vstack([np.zeros((1, R)), d.h_gain[:-1]])
-        lim_a = np.eye(R) + 0.5 * d.g_kw_k[:, None] * (h_prev_gain + d.h_gain)
+        lim_a, lim_b = heat_limit_rows(d)
         rows = [np.hstack([d.t_gain, -np.eye(m)]), np.hstack([-d.t_gain, -np.eye(m)]),
                 np.hstack([lim_a, np.zeros((R, m))])]
-        r = [hi - d.t_free, d.t_free - lo, d.g_kw_k * (d.supply_c - 0.5 * (h_prev_free + d.h_free))]
+        r = [hi - d.t_free, d.t_free - lo, lim_b]
         if end_weights_min is not None:
             w, e_min = end_weights_min[0][:, i], end_weights_min[1][i]
             rows.append(np.hstack([-(w @ d.e_gain)[None, :], np.zeros((1, m))]))

@@ -121,12 +121,36 @@ def test_days_to_learn_and_the_share_window():
     assert share_window(80) == slice(40, 80) and share_window(30) == slice(0, 30)
 
 
+def _condense_reference(qm, t0: int, n: int, x0):
+    """aggregator.bound.condense written with numpy's matrix products (the reference for its numba kernel)."""
+    P = qm.pa.shape[1]
+    x = np.asarray(x0, float).copy()
+    sens = np.zeros((3, n))
+    t_free = np.empty(n * P)
+    t_gain = np.zeros((n * P, n))
+    h_free = np.empty(n)
+    h_gain = np.zeros((n, n))
+    for t in range(n):
+        r = t0 + t
+        for p in range(P):
+            k = t * P + p
+            t_free[k] = qm.pa[r, p] @ x + qm.pw[r, p]
+            t_gain[k] = qm.pa[r, p] @ sens
+            t_gain[k, t] += qm.pb[r, p]
+        x = qm.a[r] @ x + qm.w[r]
+        sens = qm.a[r] @ sens
+        sens[:, t] += qm.b[r]
+        h_free[t] = x[B.HEAT]
+        h_gain[t] = sens[B.HEAT]
+    return B.DayLp(t_free, t_gain, h_free, h_gain, x, sens, qm.g_kw_k[t0:t0 + n], qm.supply_c, np.asarray(x0, float))
+
+
 def test_condense_kernel_matches_the_matrix_products():
     plant, inputs, sc, row = _plant()
     x0 = np.stack([plant.air_c, plant.envelope_c, plant.heating_c])
     qm = B.quarter_models(plant.b, 1, inputs, row, 2 * 96, plant.dt_s, sc.chp.supply_temp_c)
     for t0 in (0, 96 - 7):
-        fast, ref = B.condense(qm, t0, 96, x0[:, 1]), B._condense_reference(qm, t0, 96, x0[:, 1])
+        fast, ref = B.condense(qm, t0, 96, x0[:, 1]), _condense_reference(qm, t0, 96, x0[:, 1])
         for f in ("t_free", "t_gain", "h_free", "h_gain", "e_free", "e_gain", "g_kw_k", "x0"):
             assert np.allclose(getattr(fast, f), getattr(ref, f), rtol=1e-12, atol=1e-12), f
     with pytest.raises(ValueError, match="outside"):
