@@ -289,3 +289,72 @@ class MpcController:
                 "solve_ms_median": float(np.median(s) * 1e3) if s.size else None,
                 "solve_s_total": float(s.sum()),
                 "one_step_air_error_rmse_c": float(np.sqrt(np.mean(np.square(err)))) if err else None}
+
+
+def solve_peak_lp(free: np.ndarray, gain: np.ndarray, day_of: np.ndarray, lo: float, hi: float, u_max_kw: float,
+                  floor_kw: float = 0.0, energy_eur_kwh: float = 1e-4,
+                  slack_per_kq: float = SLACK_EUR_PER_K_QUARTER) -> tuple[np.ndarray, float]:
+    """The peak MPC's LP: least sum of the daily peaks over the horizon on the same condensed prediction.
+
+    min sum_d z_d + energy_eur_kwh sum_t P_t dt + slack sum_t s_t  s.t.  P_t <= z_{day_of[t]},
+    z_0 >= floor_kw (today's running maximum is paid already), lo - s <= free + gain P <= hi + s,
+    0 <= P <= u_max.  `day_of` (n,) numbers the days the horizon touches from 0 (today).  The small
+    energy price breaks the ties among plans of equal peaks.  Returns (P (n,) kW, total slack K quarter)."""
+    n = len(free)
+    days = int(day_of.max()) + 1
+    eye = np.eye(n)
+    c = np.r_[np.full(n, energy_eur_kwh * QUARTER_H), np.full(n, slack_per_kq), np.ones(days)]
+    link = np.zeros((n, days))
+    link[np.arange(n), day_of] = -1.0
+    a_ub = np.block([[gain, -eye, np.zeros((n, days))], [-gain, -eye, np.zeros((n, days))],
+                     [eye, np.zeros((n, n)), link]])
+    b_ub = np.r_[hi - free, free - lo, np.zeros(n)]
+    bounds = [(0.0, u_max_kw)] * n + [(0.0, None)] * n + [(floor_kw, None)] + [(0.0, None)] * (days - 1)
+    res = linprog(c, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs", options={"presolve": False})
+    if res.status != 0:
+        raise RuntimeError(f"peak MPC LP failed: {res.message}")
+    return res.x[:n], float(res.x[n:2 * n].sum())
+
+
+class PeakMpcController(MpcController):
+    """The perfect-foresight MPC for peak shaving: the same aggregate model, state and receding horizon,
+    re-planning every quarter-hour the least sum of daily peaks (solve_peak_lp) with today's running
+    maximum of the measured quarter-hour power as a floor that costs nothing more."""
+
+    def __init__(self, *args, energy_eur_kwh: float = 1e-4, **kw):
+        super().__init__(*args, **kw)
+        self.energy_eur_kwh = float(energy_eur_kwh)
+        self.running_max_kw = 0.0
+
+    def begin_day(self, ctx: DayContext, x_day: np.ndarray) -> None:
+        super().begin_day(ctx, x_day)
+        self.running_max_kw = 0.0
+
+    def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
+        row = self.start_row + self.day * QUARTERS_PER_DAY + quarter
+        n = min(self.horizon, len(self.model.inputs.outdoor_c) - row)
+        xs, offset = self._state(x)
+        loss = self._loss_kw(row, x)
+        self._x0, self._row, self._loss = xs, row, loss
+        t0 = time.perf_counter()
+        free, gain = self.model.predict(xs, row, n, np.full(n, -loss))
+        free = free + offset
+        day_of = (quarter + np.arange(n)) // QUARTERS_PER_DAY
+        try:
+            plan, slack_kq = solve_peak_lp(free, gain, day_of, self.band_c[0], self.band_c[1], self.u_max_kw,
+                                           self.running_max_kw, self.energy_eur_kwh, self.slack)
+        except (RuntimeError, ValueError):
+            self.failures += 1
+            plan = self._plan[1:] if self._plan.size > 1 else np.full(n, self.running_max_kw)
+            plan = np.resize(plan, n)
+            slack_kq = float("nan")
+        self.solve_s.append(time.perf_counter() - t0)
+        self._plan = plan
+        u = float(min(max(plan[0], 0.0), self.u_max_kw))
+        self.log.append({"row": row, "setpoint_kw": u, "pred_air_c": float(free[0] + gain[0] @ plan),
+                         "slack_kq": slack_kq})
+        return u
+
+    def end_quarter(self, quarter: int, x, u, power_kw: float, x_next) -> None:
+        super().end_quarter(quarter, x, u, power_kw, x_next)
+        self.running_max_kw = max(self.running_max_kw, float(power_kw))

@@ -88,7 +88,7 @@ class VariantFqi(FqiArbitrage):
                  forecast: bool = False, horizon: int = QUARTERS_PER_DAY, n_actions: int = 12,
                  price_features: bool = False, baseline_leaf: int | None = None, leaf: int | None = None,
                  shaping: bool = False, hold: int = 1, known_cost: bool = False, carry: bool = False,
-                 features: tuple[str, ...] = ARBITRAGE_FEATURES):
+                 features: tuple[str, ...] = ARBITRAGE_FEATURES, terminal_credit: float = 0.0):
         fit_kwargs = {}
         if leaf is not None:
             fit_kwargs["min_samples_leaf"] = leaf
@@ -105,6 +105,7 @@ class VariantFqi(FqiArbitrage):
         self.horizon = horizon
         self.hold = hold
         self.carry = carry
+        self.terminal_credit = float(terminal_credit)
         self.prev_model = None
         self.hold_left, self.held_kw = 0, 0.0
         self.outdoor_fc = np.zeros(QUARTERS_PER_DAY)
@@ -129,8 +130,9 @@ class VariantFqi(FqiArbitrage):
         q = np.clip(np.rint(x[:, 0]).astype(int), 0, QUARTERS_PER_DAY)
         return np.column_stack([x, self.price_cols[q]])
 
-    def _shaped(self, a: dict, c: np.ndarray, lam: np.ndarray) -> np.ndarray:
-        """c + Phi(x') - Phi(x) (Phi(x') = 0 for the transition into midnight), k_a, k_e refitted."""
+    def _storage_fit(self, a: dict) -> tuple[float, float]:
+        """k_a, k_e (kWh per K of mean air and of its 6-h EMA) by least squares on the transitions' energy balance,
+        heat in = k_a d(air) + k_e d(air_6h) + UA (air - outdoor) + constant."""
         x, xn = a["x"], a["x_next"]
         names = self.tuples.feature_names
         air, out, air6h = (names.index(f) for f in ("mean_air_c", "outdoor_c", "mean_air_ema6h_c"))
@@ -138,8 +140,36 @@ class VariantFqi(FqiArbitrage):
         A = np.column_stack([xn[:, air] - x[:, air], xn[:, air6h] - x[:, air6h], x[:, air] - x[:, out],
                              np.ones(len(x))])
         sol = np.linalg.lstsq(A, energy_kwh, rcond=None)[0]
-        k_a, k_e = max(float(sol[0]), 0.0), max(float(sol[1]), 0.0)
-        self.storage_kwh_per_k = (k_a, k_e)
+        self.storage_kwh_per_k = (max(float(sol[0]), 0.0), max(float(sol[1]), 0.0))
+        return self.storage_kwh_per_k
+
+    def _stored_kwh(self, z: np.ndarray) -> np.ndarray:
+        """Heat stored above 20 C in states z, kWh (k_a, k_e of the last _storage_fit)."""
+        names = self.tuples.feature_names
+        air, air6h = names.index("mean_air_c"), names.index("mean_air_ema6h_c")
+        k_a, k_e = self.storage_kwh_per_k
+        return k_a * (z[:, air] - 20.0) + k_e * (z[:, air6h] - 20.0)
+
+    def _fit_terminal_credit(self, lam: np.ndarray, day: int):
+        """--terminal-credit F: the transition into midnight is credited F x the heat it leaves stored (k_a, k_e
+        refitted daily) at the day's mean heat price, the salvage value the bound gives each day's end."""
+        if len(self.tuples) == 0:
+            return None
+        a = self.tuples.arrays()
+        self._storage_fit(a)
+        last = np.rint(a["x"][:, 0]).astype(int) == QUARTERS_PER_DAY - 1
+        extra = np.zeros(len(last))
+        extra[last] = -self.terminal_credit * float(np.mean(lam)) / 1000.0 * self._stored_kwh(a["x_next"][last])
+        model = fit_arbitrage_q(self.actions, a["x"], a["u"], a["power_kw"], a["x_next"], lam,
+                                self.seed * 1000 + day, self.known_cost, extra, **self.fit_kwargs)
+        return self._log_fit(day, model, storage_kwh_per_k=self.storage_kwh_per_k)
+
+    def _shaped(self, a: dict, c: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """c + Phi(x') - Phi(x) (Phi(x') = 0 for the transition into midnight), k_a, k_e refitted."""
+        x, xn = a["x"], a["x_next"]
+        names = self.tuples.feature_names
+        air, air6h = names.index("mean_air_c"), names.index("mean_air_ema6h_c")
+        k_a, k_e = self._storage_fit(a)
         rest = np.r_[np.cumsum(lam[::-1])[::-1] / np.arange(len(lam), 0, -1), 0.0] / 1000.0  # EUR/kWh, 0 at 96
 
         def phi(z):
@@ -152,6 +182,8 @@ class VariantFqi(FqiArbitrage):
     def fit(self, lam_eur_mwh: np.ndarray, day: int):
         if self.carry:
             return self._fit_carry(np.asarray(lam_eur_mwh, float), day)
+        if self.terminal_credit:
+            return self._fit_terminal_credit(np.asarray(lam_eur_mwh, float), day)
         plain = not (self.price_features or self.shaping or self.horizon != QUARTERS_PER_DAY)
         if plain or len(self.tuples) == 0:
             return super().fit(lam_eur_mwh, day)
@@ -251,6 +283,21 @@ class PriceRankRule(DefaultController):
         return self.p_max_kw if self.cheap[quarter] else 0.0
 
 
+def _bound_share(run_dir: Path, cost_eur: float, base_eur: float, kh: float) -> dict:
+    """The share of the comfort-matched bound's saving over days 40-80, from a finished run's frontier (weak
+    duality over its comfort-price grid, as aggregator.bound.BoundResult.matched_cost_eur), and the rule's."""
+    s = json.loads((run_dir / "summary.json").read_text())
+    b = s["bound"]
+    matched = max(f["cost_eur"] + f["mu_eur_per_kh"] * (f["kh"] - kh) for f in b["frontier"])
+    run_base = b["arms"]["default"]["cost_eur"]
+    if abs(run_base - base_eur) > 1e-6 * run_base:
+        print(f"fqi_variants: warning: the default's cost differs from {run_dir}'s ({base_eur:.2f} vs {run_base:.2f})",
+              file=sys.stderr)
+    return {"matched_bound_share": (base_eur - cost_eur) / (base_eur - matched),
+            "rule_matched_bound_share": b["arms"].get("rule", {}).get("share"),
+            "strict_bound_share": (base_eur - cost_eur) / (base_eur - b["arms"]["bound"]["cost_eur"])}
+
+
 def _mpc_costs(run_dir: Path, cfg: sim.RunConfig) -> tuple[np.ndarray, np.ndarray]:
     """The MPC's and the default controller's daily costs recorded in a finished run."""
     f = run_dir / "summary.json"
@@ -286,6 +333,10 @@ def main() -> int:
     ap.add_argument("--hold", type=int, default=1, metavar="H")
     ap.add_argument("--known-cost", action="store_true")
     ap.add_argument("--carry", action="store_true")
+    ap.add_argument("--terminal-credit", type=float, default=0.0, metavar="F")
+    ap.add_argument("--bound-from", type=Path, default=None, metavar="RUN_DIR",
+                    help="a finished `dhn simulate --controller fqi` run (same start, seed, data): the share of the "
+                         "comfort-matched bound's saving over days 40-80 from its frontier")
     ap.add_argument("--features", default=",".join(ARBITRAGE_FEATURES), metavar="NAMES")
     ap.add_argument("--price-rank", type=float, default=None, metavar="F")
     ap.add_argument("--mpc-from", type=Path, default=None, metavar="RUN_DIR")
@@ -343,7 +394,7 @@ def main() -> int:
             plant = Plant(scenario, inputs, start_row, seed=a.seed, dt_s=cfg.plant_dt_s)
             ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
                              a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping, a.hold,
-                             a.known_cost, a.carry, features) \
+                             a.known_cost, a.carry, features, a.terminal_credit) \
                 if a.price_rank is None else PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
@@ -387,6 +438,10 @@ def main() -> int:
         "corr_power_lambda_days40_79": float(np.mean([np.corrcoef(p[d * q:(d + 1) * q], lam[d * q:(d + 1) * q])[0, 1]
                                                       for d in range(40, a.days)])) if a.days > 40 else None,
     }
+    if a.bound_from is not None and a.days >= 80:
+        out.update(_bound_share(a.bound_from, cost[late].sum(), base[late].sum(),
+                                float(arms["fqi"].violation_kh[40 * q:80 * q].sum())))
+    out["terminal_credit"] = a.terminal_credit
     for k, v in out.items():
         print(f"  {k:38s} {v if not isinstance(v, float) else round(v, 4)}")
     if a.json:

@@ -70,6 +70,9 @@ def main() -> int:
                     help="probe bids on each building's air H hours ahead along its own recent slope "
                          "(an exponential mean of dT/dt over --slope-tau-h); 0: the shipped bids")
     ap.add_argument("--slope-tau-h", type=float, default=0.5)
+    ap.add_argument("--mpc", type=lambda v: tuple(float(f) for f in v.split(",")), default=None, metavar="LO,HI",
+                    help="no learner: the perfect-foresight peak MPC (aggregator.mpc.PeakMpcController) holding the "
+                         "mean air temperature in [LO, HI] C")
     ap.add_argument("--base", type=Path, required=True, help="a run folder whose default arm covers these days")
     a = ap.parse_args()
     from dhn.aggregator.peak import REFERENCE_FACTORS, FqiPeakQuarter
@@ -88,12 +91,17 @@ def main() -> int:
     if a.rule_feedback is not None:
         kw = {"rule_feedback_kw_per_k": a.rule_feedback, "rule_scale": a.rule_scale}
         ctl = feedback_rule(scenario.chp.max_thermal_kw, a.rule_feedback, sum(cfg.band_c) / 2, a.rule_scale)
-    else:
+    elif a.mpc is None:
         ctl = FqiPeakQuarter(scenario.chp.max_thermal_kw, a.seed, **kw)
     if a.bid_lookahead_h:
         kw = {**kw, "bid_lookahead_h": a.bid_lookahead_h, "slope_tau_h": a.slope_tau_h}
+    plant = make_plant(cfg, scenario, inputs, start_row)
+    if a.mpc is not None:
+        from dhn.aggregator.mpc import PeakMpcController
+        kw = {"peak_mpc_band_c": a.mpc}
+        ctl = PeakMpcController.for_plant(plant, inputs, band_c=a.mpc)
     bar = Progress(a.days * 96, "probe", enabled=True)
-    arm = run_arm(make_plant(cfg, scenario, inputs, start_row), ctl, a.days, cfg.dispatch_dt_s, bar)
+    arm = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar)
     bar.close()
     z = np.load(a.base / "timeseries.npz")
     pb = z["default__chp_kw"][:a.days * 96].reshape(a.days, 96).max(1)

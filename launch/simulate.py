@@ -89,11 +89,13 @@ def prepare(cfg: RunConfig):
 
 def simulate_arm(name: str, cfg: RunConfig, scenario: Scenario, inputs, start_row: int,
                  bar: Progress | None = None, offset: int = 0) -> tuple[ArmResult, object]:
-    """One arm in-process on a fresh plant: (its results, its controller); "mpc" is the perfect-foresight MPC."""
+    """One arm in-process on a fresh plant: (its results, its controller); "mpc" is the perfect-foresight MPC
+    of the run's objective (aggregator.mpc: least cost, or least daily peak)."""
     plant = make_plant(cfg, scenario, inputs, start_row)
     if name == "mpc":
-        from dhn.aggregator.mpc import MpcController
-        ctl = MpcController.for_plant(plant, inputs, band_c=cfg.band_c)
+        from dhn.aggregator.mpc import MpcController, PeakMpcController
+        mpc_class = PeakMpcController if cfg.objective == "peak" else MpcController
+        ctl = mpc_class.for_plant(plant, inputs, band_c=cfg.band_c)
     elif name == "default" and cfg.controller == "fqi" and cfg.bound:
         from dhn.launch.yardsticks import MidnightStates
         ctl = MidnightStates(plant)   # the default, recording the midnight states the bound starts from
@@ -115,7 +117,7 @@ def arm_names(cfg: RunConfig) -> list[str]:
     arms = ["default"]
     if cfg.rule:
         arms.append("rule")
-    if cfg.objective == "arbitrage" and cfg.mpc:
+    if cfg.mpc:
         arms.append("mpc")
     return arms + ["fqi"]
 

@@ -8,7 +8,7 @@ import pytest
 
 from dhn.aggregator.controllers import DefaultController
 from dhn.aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh
-from dhn.aggregator.mpc import MpcController, solve_lp
+from dhn.aggregator.mpc import MpcController, PeakMpcController, solve_lp, solve_peak_lp
 from dhn.launch.inprocess import run_arm
 from dhn.launch.simulate import RunConfig, prepare, simulate
 from dhn.plant_sim.plant import Plant
@@ -109,3 +109,56 @@ def test_simulate_runs_the_mpc_arm(tmp_path):
     assert s["arms"] == ["default", "rule", "mpc", "fqi"]
     row = s["daily"][0]
     assert row["mpc_cost_eur"] is not None and row["mpc_cost_eur"] < row["baseline_cost_eur"]
+
+
+def uneven_toy():
+    """An integrator at 20 C: no loss for 4 quarters, then 0.4 K a quarter (1 K per 1000 kW-quarters)."""
+    cool = np.r_[np.zeros(4), np.full(4, 0.4)]
+    return 20.0 - np.cumsum(cool), np.tril(np.full((8, 8), 0.001))
+
+
+def test_peak_lp_flattens_a_steady_need():
+    free, gain = toy()                        # 0.8 K lost, 0.5 K of it may come out of the band: 300 kW-quarters
+    p, slack = solve_peak_lp(free, gain, np.zeros(8, int), 19.5, 20.5, 1000.0)
+    assert p.max() == pytest.approx(37.5, abs=1e-6) and slack < 1e-9
+
+
+def test_peak_lp_stores_ahead_until_the_band_binds():
+    # the first 4 quarters can store up to the upper edge, 20.5 C; the last 4 lose 1.6 K and must end at 19.5 C
+    # or above, so they bring at least 0.6 K, 600 kW-quarters: the least peak is 150 kW
+    free, gain = uneven_toy()
+    p, slack = solve_peak_lp(free, gain, np.zeros(8, int), 19.5, 20.5, 1000.0)
+    t = free + gain @ p
+    assert p.max() == pytest.approx(150.0, abs=1e-6) and slack < 1e-9
+    assert t.max() <= 20.5 + 1e-9 and t.min() >= 19.5 - 1e-9
+
+
+def test_peak_lp_uses_todays_running_maximum_freely_and_splits_days():
+    free, gain = uneven_toy()
+    p, _ = solve_peak_lp(free, gain, np.zeros(8, int), 19.5, 20.5, 1000.0, floor_kw=200.0)
+    assert p.max() <= 200.0 + 1e-6          # already paid: anything up to it costs nothing more
+    # two days: each kelvin stored on day 0 raises day 0's peak as much as it lowers day 1's: the sum is 1100 / 4
+    p, _ = solve_peak_lp(free, gain, np.r_[np.zeros(4, int), np.ones(4, int)], 19.5, 20.5, 1000.0)
+    assert p[:4].max() + p[4:].max() == pytest.approx(275.0, abs=1e-6)
+
+
+def test_closed_loop_peak_mpc_cuts_the_daily_peak(embedded):
+    inputs, scenario, start_row = embedded
+    default = run_arm(Plant(scenario, inputs, start_row), DefaultController(), 2)
+    plant = Plant(scenario, inputs, start_row)
+    mpc = PeakMpcController.for_plant(plant, inputs)
+    arm = run_arm(plant, mpc, 2)
+    for d in range(2):
+        s = slice(96 * d, 96 * (d + 1))
+        # measured: 736 -> 664 kW and 807 -> 692 kW, 19 and 41 K h (default 48 and 47)
+        assert arm.chp_kw[s].max() < 0.95 * default.chp_kw[s].max(), d
+        assert arm.violation_kh[s].sum() < default.violation_kh[s].sum(), d
+    assert mpc.stats()["failures"] == 0
+
+
+def test_simulate_runs_the_peak_mpc_arm(tmp_path):
+    cfg = RunConfig("fqi", "peak", 1, START, out=tmp_path / "run", buildings=10, progress=False, bound=False)
+    s = simulate(cfg)
+    assert s["arms"] == ["default", "rule", "mpc", "fqi"]
+    z = np.load(tmp_path / "run" / "timeseries.npz")
+    assert s["daily"][0]["mpc_peak_kw"] == pytest.approx(float(z["mpc__chp_kw"][:96].max()))
