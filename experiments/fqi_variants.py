@@ -3,12 +3,13 @@
     python experiments/fqi_variants.py [--data DIR] [--days 80] [--seed S] [--random-days N] [--tau0 T]
                                        [--forecast] [--horizon H] [--actions N] [--price-features]
                                        [--baseline-leaf L] [--leaf N] [--shaping] [--hold H] [--known-cost]
-                                       [--carry] [--features NAMES] [--price-rank F]
-                                       [--mpc-from RUN_DIR] [--json]
+                                       [--carry] [--features NAMES] [--price-rank F] [--terminal-credit F]
+                                       [--rule-days N] [--mpc-from RUN_DIR] [--bound-from RUN_DIR] [--json]
 
 Runs the default controller and one FQI variant on the same plant, days, weather and prices (and
 the perfect-foresight MPC, or takes its daily costs from a finished `dhn simulate --controller fqi
---objective arbitrage` run with the same start, seed and data via --mpc-from), then prints the
+--objective arbitrage` run with the same start, seed and data via --mpc-from; --bound-from takes the
+same run's bound frontier and adds the share of the comfort-matched bound's saving), then prints the
 issue's figures: the 7-day mean M at day 40, the mean M over days 40..79, the saving against the
 default controller and the share of the MPC's saving over days 40..80, comfort, and the mean
 within-day correlation between the CHP power and the heat price (negative: heat is shifted to cheap
@@ -27,7 +28,8 @@ Variants (they change the learner, never the plant or the cost):
                     so heat stored in the evening is valued against the night after.
   --price-features  two more state features, from the coming day's prices the fit already uses: the
                     quarter's heat price and the share of the day's remaining quarters that are
-                    cheaper (functions of the quarter-hour, but ones a tree splits on once);
+                    cheaper (functions of the quarter-hour, but ones a tree splits on once); with
+                    --known-cost the price is also the known cost rate, as shipped;
   --baseline-leaf L the estimator's baseline_leaf (shipped: 20): a state-only ensemble (leaves >= L)
                     takes the action-independent part of the cost-to-go, the [x, u] ensemble the
                     rest; 0: none, one ensemble on [x, u] (the paper's);
@@ -52,6 +54,13 @@ Variants (they change the learner, never the plant or the cost):
                     that order; quarter_hour among them; default: the shipped ARBITRAGE_FEATURES);
                     `--features all` is every measured one, the shipped state until the flow-driven ones
                     were left out (README, "What limits the learner");
+  --terminal-credit F  the transition into midnight is credited F x the heat it leaves stored, at the day's
+                    mean heat price (the stored heat k_a (T_air - 20) + k_e (T_air,6h - 20), k_a and k_e
+                    fitted daily by least squares on the energy balance, as --shaping): the salvage value
+                    the bound gives each day's end, which the one-day horizon otherwise sets to zero;
+  --rule-days N     the first N days the price-rank rule (fraction 0.25) acts and FQI only records its
+                    transitions (demonstrations for the batch), then the harmonic Boltzmann schedule
+                    restarted;
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
@@ -88,7 +97,8 @@ class VariantFqi(FqiArbitrage):
                  forecast: bool = False, horizon: int = QUARTERS_PER_DAY, n_actions: int = 12,
                  price_features: bool = False, baseline_leaf: int | None = None, leaf: int | None = None,
                  shaping: bool = False, hold: int = 1, known_cost: bool = False, carry: bool = False,
-                 features: tuple[str, ...] = ARBITRAGE_FEATURES, terminal_credit: float = 0.0):
+                 features: tuple[str, ...] = ARBITRAGE_FEATURES, terminal_credit: float = 0.0,
+                 rule_days: int = 0, rule_fraction: float = 0.25):
         fit_kwargs = {}
         if leaf is not None:
             fit_kwargs["min_samples_leaf"] = leaf
@@ -106,6 +116,8 @@ class VariantFqi(FqiArbitrage):
         self.hold = hold
         self.carry = carry
         self.terminal_credit = float(terminal_credit)
+        self.rule_days = int(rule_days)
+        self.rule = PriceRankRule(p_max_kw, rule_fraction)
         self.prev_model = None
         self.hold_left, self.held_kw = 0, 0.0
         self.outdoor_fc = np.zeros(QUARTERS_PER_DAY)
@@ -199,6 +211,10 @@ class VariantFqi(FqiArbitrage):
         X, XN = a["x"], a["x_next"]
         if self.price_features:  # price_cols: set by begin_day from the same prices
             X, XN = self._with_prices(X), self._with_prices(XN)
+        if self.known_cost:  # (only with --price-features here) the price as the known rate, as shipped
+            return self._log_fit(day, fit_arbitrage_q(self.actions, X, a["u"], a["power_kw"], XN,
+                                                      np.asarray(lam_eur_mwh, float), self.seed * 1000 + day,
+                                                      True, **self.fit_kwargs))
         return self._fit_model(day, X, a["u"], c, XN, q == QUARTERS_PER_DAY - 1, **log)
 
     def _fit_carry(self, lam: np.ndarray, day: int):
@@ -241,12 +257,16 @@ class VariantFqi(FqiArbitrage):
             self.price_cols = self._price_table(np.asarray(ctx.lam_eur_mwh, float))
         super().begin_day(ctx, x_day)
         self.hold_left = 0
-        if self.model is not None and not self.greedy and (self.random_days or self.tau0 != 0.5):
-            self.tau = harmonic_temperature(max(ctx.day - self.random_days, 0), self.tau0) * self.model.q_spread_
+        self.rule.begin_day(ctx, x_day)
+        if self.model is not None and not self.greedy and (self.random_days or self.rule_days or self.tau0 != 0.5):
+            warmup = self.random_days + self.rule_days
+            self.tau = harmonic_temperature(max(ctx.day - warmup, 0), self.tau0) * self.model.q_spread_
 
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
         if self.day < self.random_days and not self.greedy:
             return float(self.rng.choice(self.actions))
+        if self.day < self.random_days + self.rule_days and not self.greedy:
+            return self.rule.setpoint_kw(quarter, x)  # --rule-days: the price-rank rule acts, FQI records
         if self.hold_left > 0 and not self.greedy:
             self.hold_left -= 1
             return self.held_kw
@@ -334,6 +354,7 @@ def main() -> int:
     ap.add_argument("--known-cost", action="store_true")
     ap.add_argument("--carry", action="store_true")
     ap.add_argument("--terminal-credit", type=float, default=0.0, metavar="F")
+    ap.add_argument("--rule-days", type=int, default=0, metavar="N")
     ap.add_argument("--bound-from", type=Path, default=None, metavar="RUN_DIR",
                     help="a finished `dhn simulate --controller fqi` run (same start, seed, data): the share of the "
                          "comfort-matched bound's saving over days 40-80 from its frontier")
@@ -345,8 +366,8 @@ def main() -> int:
     if a.actions < 2:
         print("fqi_variants: error: --actions must be >= 2", file=sys.stderr)
         return 2
-    if a.known_cost and (a.price_features or a.shaping):
-        print("fqi_variants: error: --known-cost does not combine with --price-features or --shaping", file=sys.stderr)
+    if a.known_cost and a.shaping:
+        print("fqi_variants: error: --known-cost does not combine with --shaping", file=sys.stderr)
         return 2
     if (a.price_features or a.shaping) and a.horizon != QUARTERS_PER_DAY:
         print("fqi_variants: error: --price-features and --shaping work with the one-day horizon only", file=sys.stderr)
@@ -394,7 +415,7 @@ def main() -> int:
             plant = Plant(scenario, inputs, start_row, seed=a.seed, dt_s=cfg.plant_dt_s)
             ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
                              a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping, a.hold,
-                             a.known_cost, a.carry, features, a.terminal_credit) \
+                             a.known_cost, a.carry, features, a.terminal_credit, a.rule_days) \
                 if a.price_rank is None else PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
@@ -442,6 +463,7 @@ def main() -> int:
         out.update(_bound_share(a.bound_from, cost[late].sum(), base[late].sum(),
                                 float(arms["fqi"].violation_kh[40 * q:80 * q].sum())))
     out["terminal_credit"] = a.terminal_credit
+    out["rule_days"] = a.rule_days
     for k, v in out.items():
         print(f"  {k:38s} {v if not isinstance(v, float) else round(v, 4)}")
     if a.json:
