@@ -256,13 +256,11 @@ class MpcController:
         free, gain = self.model.predict(xs, row, n, np.full(n, -loss))
         free = free + offset
         try:
-            plan, res = solve_lp(self.lam_all[row:row + n], free, gain, self.band_c[0], self.band_c[1],
-                                 self.u_max_kw, self.slack)
-            slack_kq = float(res.x[n:].sum())
+            plan, slack_kq = self._solve(row, quarter, free, gain)
         except (RuntimeError, ValueError):
-            # never seen; keep running on the previous plan (or half power) rather than stop the run
+            # never seen; keep running on the previous plan (or the fallback power) rather than stop the run
             self.failures += 1
-            plan = self._plan[1:] if self._plan.size > 1 else np.full(n, 0.5 * self.u_max_kw)
+            plan = self._plan[1:] if self._plan.size > 1 else np.full(n, self._fallback_kw())
             plan = np.resize(plan, n)
             slack_kq = float("nan")
         self.solve_s.append(time.perf_counter() - t0)
@@ -271,6 +269,17 @@ class MpcController:
         self.log.append({"row": row, "setpoint_kw": u, "pred_air_c": float(free[0] + gain[0] @ plan),
                          "slack_kq": slack_kq})
         return u
+
+    def _solve(self, row: int, quarter: int, free: np.ndarray, gain: np.ndarray) -> tuple[np.ndarray, float]:
+        """The plan (n,) kW over the horizon from this quarter and its total slack, K quarter: least cost."""
+        n = len(free)
+        plan, res = solve_lp(self.lam_all[row:row + n], free, gain, self.band_c[0], self.band_c[1],
+                             self.u_max_kw, self.slack)
+        return plan, float(res.x[n:].sum())
+
+    def _fallback_kw(self) -> float:
+        """The power held when the first LP of a run fails (never seen)."""
+        return 0.5 * self.u_max_kw
 
     def end_quarter(self, quarter: int, x, u, power_kw: float, x_next) -> None:
         self.log[-1]["air_c"] = float(x_next[1])
@@ -330,30 +339,14 @@ class PeakMpcController(MpcController):
         super().begin_day(ctx, x_day)
         self.running_max_kw = 0.0
 
-    def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
-        row = self.start_row + self.day * QUARTERS_PER_DAY + quarter
-        n = min(self.horizon, len(self.model.inputs.outdoor_c) - row)
-        xs, offset = self._state(x)
-        loss = self._loss_kw(row, x)
-        self._x0, self._row, self._loss = xs, row, loss
-        t0 = time.perf_counter()
-        free, gain = self.model.predict(xs, row, n, np.full(n, -loss))
-        free = free + offset
-        day_of = (quarter + np.arange(n)) // QUARTERS_PER_DAY
-        try:
-            plan, slack_kq = solve_peak_lp(free, gain, day_of, self.band_c[0], self.band_c[1], self.u_max_kw,
-                                           self.running_max_kw, self.energy_eur_kwh, self.slack)
-        except (RuntimeError, ValueError):
-            self.failures += 1
-            plan = self._plan[1:] if self._plan.size > 1 else np.full(n, self.running_max_kw)
-            plan = np.resize(plan, n)
-            slack_kq = float("nan")
-        self.solve_s.append(time.perf_counter() - t0)
-        self._plan = plan
-        u = float(min(max(plan[0], 0.0), self.u_max_kw))
-        self.log.append({"row": row, "setpoint_kw": u, "pred_air_c": float(free[0] + gain[0] @ plan),
-                         "slack_kq": slack_kq})
-        return u
+    def _solve(self, row: int, quarter: int, free: np.ndarray, gain: np.ndarray) -> tuple[np.ndarray, float]:
+        """The plan over the horizon and its total slack: the least sum of daily peaks (solve_peak_lp)."""
+        day_of = (quarter + np.arange(len(free))) // QUARTERS_PER_DAY
+        return solve_peak_lp(free, gain, day_of, self.band_c[0], self.band_c[1], self.u_max_kw,
+                             self.running_max_kw, self.energy_eur_kwh, self.slack)
+
+    def _fallback_kw(self) -> float:
+        return self.running_max_kw
 
     def end_quarter(self, quarter: int, x, u, power_kw: float, x_next) -> None:
         super().end_quarter(quarter, x, u, power_kw, x_next)

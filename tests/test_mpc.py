@@ -59,16 +59,28 @@ def embedded():
 
 
 @pytest.fixture(scope="module")
-def two_days(embedded):
-    """Default and MPC arms over 2 days of the embedded default data, as launch.simulate runs them."""
+def default_two_days(embedded):
+    """The default arm over 2 days of the embedded default data."""
     inputs, scenario, start_row = embedded
-    default = run_arm(Plant(scenario, inputs, start_row), DefaultController(), 2)
+    return run_arm(Plant(scenario, inputs, start_row), DefaultController(), 2)
+
+
+def closed_loop(embedded, mpc_class):
+    """(arm, controller) of an MPC over the same 2 days, as launch.simulate runs it."""
+    inputs, scenario, start_row = embedded
     plant = Plant(scenario, inputs, start_row)
-    mpc = MpcController.for_plant(plant, inputs)
-    arm = run_arm(plant, mpc, 2)
+    mpc = mpc_class.for_plant(plant, inputs)
+    return run_arm(plant, mpc, 2), mpc
+
+
+@pytest.fixture(scope="module")
+def two_days(embedded, default_two_days):
+    """Default and MPC arms over 2 days of the embedded default data, and the heat price."""
+    inputs, scenario, start_row = embedded
+    arm, mpc = closed_loop(embedded, MpcController)
     lam = thermal_price_eur_mwh(inputs.price_eur_mwh[start_row:start_row + 192], scenario.chp.gas_eur_mwh,
                                 scenario.chp.eta, scenario.chp.phi)
-    return default, arm, mpc, lam
+    return default_two_days, arm, mpc, lam
 
 
 def test_closed_loop_mpc_beats_default_and_keeps_comfort(two_days):
@@ -142,12 +154,9 @@ def test_peak_lp_uses_todays_running_maximum_freely_and_splits_days():
     assert p[:4].max() + p[4:].max() == pytest.approx(275.0, abs=1e-6)
 
 
-def test_closed_loop_peak_mpc_cuts_the_daily_peak(embedded):
-    inputs, scenario, start_row = embedded
-    default = run_arm(Plant(scenario, inputs, start_row), DefaultController(), 2)
-    plant = Plant(scenario, inputs, start_row)
-    mpc = PeakMpcController.for_plant(plant, inputs)
-    arm = run_arm(plant, mpc, 2)
+def test_closed_loop_peak_mpc_cuts_the_daily_peak(embedded, default_two_days):
+    default = default_two_days
+    arm, mpc = closed_loop(embedded, PeakMpcController)
     for d in range(2):
         s = slice(96 * d, 96 * (d + 1))
         # measured: 736 -> 664 kW and 807 -> 692 kW, 19 and 41 K h (default 48 and 47)
