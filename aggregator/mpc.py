@@ -1,4 +1,5 @@
-"""Perfect-foresight MPC: the model-based yardstick for the energy-arbitrage objective.
+"""Perfect-foresight MPC: the model-based yardstick for energy arbitrage (MpcController) and, on the same
+model, for peak shaving (PeakMpcController, solve_peak_lp: the least sum of daily peaks).
 
 Not a practical controller: it knows the plant's true building parameters, the future weather,
 sun, wind and prices, and (when it holds a reference to the plant) reads the buildings' true,
