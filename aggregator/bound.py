@@ -369,9 +369,15 @@ class BoundResult:
                 for mu in self.mu_eur_per_kh]
 
     def matched_cost_eur(self, budget_kh: float, days: slice) -> float:
-        """A lower bound on the least cost over `days` with at most `budget_kh` K h outside the band:
-        max over the grid of cost(mu) + mu (K h(mu) - budget) (weak duality; exact at grid points)."""
-        return max(cost + mu * (kh - budget_kh) for mu, kh, cost in self.frontier(days))
+        """A lower bound on the least cost over `days` with at most `budget_kh` K h outside the band
+        (matched_cost_eur over this bound's frontier)."""
+        return matched_cost_eur(self.frontier(days), budget_kh)
+
+
+def matched_cost_eur(frontier, budget_kh: float) -> float:
+    """A lower bound on the least cost with at most `budget_kh` K h outside the band, from a frontier of
+    (mu, K h, cost) points: max over them of cost(mu) + mu (K h(mu) - budget) (weak duality; exact at grid points)."""
+    return max(cost + mu * (kh - budget_kh) for mu, kh, cost in frontier)
 
 
 def solve_bound(bld, inputs, start_row: int, days: int, x0: np.ndarray, band_c: tuple[float, float],

@@ -79,6 +79,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from dhn.aggregator.bound import matched_cost_eur  # noqa: E402
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage, Transitions, fit_arbitrage_q  # noqa: E402
 from dhn.aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa: E402
 from dhn.aggregator.exploration import harmonic_temperature  # noqa: E402
@@ -162,31 +163,39 @@ class VariantFqi(FqiArbitrage):
         k_a, k_e = self.storage_kwh_per_k
         return k_a * (z[:, air] - 20.0) + k_e * (z[:, air6h] - 20.0)
 
-    def _fit_terminal_credit(self, lam: np.ndarray, day: int):
-        """--terminal-credit F: the transition into midnight is credited F x the heat it leaves stored (k_a, k_e
-        refitted daily) at the day's mean heat price, the salvage value the bound gives each day's end."""
+    def _fit_midnight_extra(self, lam: np.ndarray, day: int, midnight_cost):
+        """The shipped fit (not logged) with each transition into midnight also paying midnight_cost(a, x_next of
+        those) EUR, left to the trees: with the known cost rate, part of the rest of the cost."""
         if len(self.tuples) == 0:
             return None
         a = self.tuples.arrays()
-        self._storage_fit(a)
         last = np.rint(a["x"][:, 0]).astype(int) == QUARTERS_PER_DAY - 1
         extra = np.zeros(len(last))
-        extra[last] = -self.terminal_credit * float(np.mean(lam)) / 1000.0 * self._stored_kwh(a["x_next"][last])
+        if np.any(last):
+            extra[last] = midnight_cost(a, a["x_next"][last])
         model = fit_arbitrage_q(self.actions, a["x"], a["u"], a["power_kw"], a["x_next"], lam,
                                 self.seed * 1000 + day, self.known_cost, extra, **self.fit_kwargs)
-        return self._log_fit(day, model, storage_kwh_per_k=self.storage_kwh_per_k)
+        return model
+
+    def _fit_terminal_credit(self, lam: np.ndarray, day: int):
+        """--terminal-credit F: the transition into midnight is credited F x the heat it leaves stored (k_a, k_e
+        refitted daily) at the day's mean heat price, the salvage value the bound gives each day's end."""
+        def credit(a, x_midnight):
+            self._storage_fit(a)
+            return -self.terminal_credit * float(np.mean(lam)) / 1000.0 * self._stored_kwh(x_midnight)
+
+        model = self._fit_midnight_extra(lam, day, credit)
+        return None if model is None else self._log_fit(day, model, storage_kwh_per_k=self.storage_kwh_per_k)
 
     def _shaped(self, a: dict, c: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """c + Phi(x') - Phi(x) (Phi(x') = 0 for the transition into midnight), k_a, k_e refitted."""
         x, xn = a["x"], a["x_next"]
-        names = self.tuples.feature_names
-        air, air6h = names.index("mean_air_c"), names.index("mean_air_ema6h_c")
-        k_a, k_e = self._storage_fit(a)
+        self._storage_fit(a)
         rest = np.r_[np.cumsum(lam[::-1])[::-1] / np.arange(len(lam), 0, -1), 0.0] / 1000.0  # EUR/kWh, 0 at 96
 
         def phi(z):
             q = np.clip(np.rint(z[:, 0]).astype(int), 0, QUARTERS_PER_DAY)
-            return -rest[q] * (k_a * (z[:, air] - 20.0) + k_e * (z[:, air6h] - 20.0))
+            return -rest[q] * self._stored_kwh(z)
 
         last = np.rint(x[:, 0]).astype(int) == QUARTERS_PER_DAY - 1
         return c + np.where(last, 0.0, phi(xn)) - phi(x)
@@ -221,18 +230,15 @@ class VariantFqi(FqiArbitrage):
         """--carry: each midnight transition also pays the value of the state it leaves, min_u Q(x', u) of
         the previous day's fit at quarter 0 minus its mean over those states (a relative value: tomorrow
         is priced like yesterday's fit priced today)."""
-        if len(self.tuples) == 0:
-            return None
-        a = self.tuples.arrays()
-        last = np.rint(a["x"][:, 0]).astype(int) == QUARTERS_PER_DAY - 1
-        extra = np.zeros(len(last))
-        if self.prev_model is not None and np.any(last):
-            v = self.prev_model.q_values(a["x_next"][last]).min(axis=1)
-            extra[last] = v - v.mean()
-        # with the known cost rate, the carried value is the rest of the cost that the trees fit
-        model = self._log_fit(day, fit_arbitrage_q(self.actions, a["x"], a["u"], a["power_kw"], a["x_next"], lam,
-                                                   self.seed * 1000 + day, self.known_cost, extra, **self.fit_kwargs))
-        self.prev_model = model
+        def carried(a, x_midnight):
+            if self.prev_model is None:
+                return 0.0
+            v = self.prev_model.q_values(x_midnight).min(axis=1)
+            return v - v.mean()
+
+        model = self._fit_midnight_extra(lam, day, carried)
+        if model is not None:
+            self.prev_model = self._log_fit(day, model)
         return model
 
     def _fit_two_days(self, a: dict, q: np.ndarray, c: np.ndarray, day: int, lam: np.ndarray):
@@ -305,10 +311,10 @@ class PriceRankRule(DefaultController):
 
 def _bound_share(run_dir: Path, cost_eur: float, base_eur: float, kh: float) -> dict:
     """The share of the comfort-matched bound's saving over days 40-80, from a finished run's frontier (weak
-    duality over its comfort-price grid, as aggregator.bound.BoundResult.matched_cost_eur), and the rule's."""
+    duality over its comfort-price grid, aggregator.bound.matched_cost_eur), and the rule's."""
     s = json.loads((run_dir / "summary.json").read_text())
     b = s["bound"]
-    matched = max(f["cost_eur"] + f["mu_eur_per_kh"] * (f["kh"] - kh) for f in b["frontier"])
+    matched = matched_cost_eur([(f["mu_eur_per_kh"], f["kh"], f["cost_eur"]) for f in b["frontier"]], kh)
     run_base = b["arms"]["default"]["cost_eur"]
     if abs(run_base - base_eur) > 1e-6 * run_base:
         print(f"fqi_variants: warning: the default's cost differs from {run_dir}'s ({base_eur:.2f} vs {run_base:.2f})",
