@@ -8,8 +8,8 @@ asserts on what the plant recorded (plant --result) and what the bus carried (te
   (the local hysteresis thermostat) and stay within [19, 21] C, the aggregator leaves them out of the clearing,
   fresh agent processes started later take them over through the join queryable and the market resumes;
 * the router killed with SIGKILL and a new one started on the same endpoint: every node reconnects by itself
-  (zenoh client sessions retry and re-declare their subscribers, queryables and liveliness tokens), the agents
-  fail over to their thermostats and come back to the market, the run completes;
+  (zenoh client sessions retry and re-declare their subscribers, queryables and liveliness tokens), agents
+  back before the market run their thermostats meanwhile, all come back to the market, the run completes;
 * a group of agents in a network namespace whose veth link is taken down, once for less and once for more than
   zenoh's 10 s lease: the plant's watchdog drives their buildings (they can reach neither their valves nor the
   market), the market takes them back when the link returns (after the long cut, over re-opened sessions), the
@@ -186,8 +186,8 @@ def test_killed_agents_run_on_the_watchdog_and_new_agents_take_over(tmp_path):
 # ---------------------------------------------------------------------------------------------- router restart
 def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
     """SIGKILL the router mid-run, start a new one on the same endpoint a few seconds later: the zenoh client
-    sessions of every node reconnect by themselves and re-declare what they had declared; the agents fail over to
-    their thermostats (no cleared priority) and come back to the market; the run completes."""
+    sessions of every node reconnect by themselves and re-declare what they had declared; an agent that hears the
+    plant before the market runs its thermostat meanwhile; all come back to the market; the run completes."""
     from dhn.bus.keys import Keys
     from dhn.bus.session import is_put, open_session
     prefix = marker("fr")
@@ -254,9 +254,12 @@ def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
     assert outage >= 10 and last - first + 1 == outage, st
     assert first >= k_kill - 1 and abs(first - (k_last + 1)) <= 1, (st, gaps)
     assert st["valve_mismatch"] == 0, st
-    # the agents' failover: thermostat commands right after they reconnect, then back to the market
+    # the agents' failover: an agent back before the market hears readings that relay a stale clearing and runs
+    # its thermostat for a step or two; one back after the first clearing never needs to (the order in which the
+    # sessions reconnect is zenoh's, so either may happen; the failover itself is test_swarm's). Any thermostat
+    # command lies right after the outage, then every agent is back on the market
     thermo = sorted(k for k, m in modes.items() if "thermostat" in m)
-    assert thermo and k_last < thermo[0] and thermo[-1] <= k_first + 3, (thermo[:5], thermo[-5:], k_last, k_first)
+    assert not thermo or (k_last < thermo[0] and thermo[-1] <= k_first + 3), (thermo[:5], thermo[-5:], k_last, k_first)
     tail = [k for k in modes if k > k_first + 3]
     assert tail and all(modes[k] == {"market"} for k in tail), "the agents did not return to the market"
     assert set(obs.clearings[max(clear_ks)][1]) <= {"0", "1"}, "an agent is still out of the clearing at the end"
@@ -271,8 +274,8 @@ def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
           f"all {t_all - t_up:.1f} s, full market {t_market - t_up:.1f} s")
     print(f"  steps without clearing {outage} (observer: none in steps {k_last + 1}..{k_first - 1}), watchdog valves "
           f"{st['watchdog_valves']} (missing commands of live agents {st['missing_valves']}), agent thermostat steps "
-          f"{thermo[0]}..{thermo[-1]} ({len(thermo)}), all buildings {lo_all:.2f}..{hi_all:.2f} C, aggregator "
-          f"missed bids {agg_st['missed_bids']}")
+          f"{f'{thermo[0]}..{thermo[-1]}' if thermo else 'none'} ({len(thermo)}), all buildings "
+          f"{lo_all:.2f}..{hi_all:.2f} C, aggregator missed bids {agg_st['missed_bids']}")
     assert not wait_gone(prefix)
 
 
