@@ -153,20 +153,13 @@ class FqiArbitrage(DefaultController):
     uses_market = True
 
     def __init__(self, p_max_kw: float, seed: int, n_actions: int = 12, tau0: float = ARBITRAGE_TAU0,
-                 fit_kwargs: dict | None = None, receding: bool = False, known_cost: bool = True,
+                 fit_kwargs: dict | None = None, known_cost: bool = True,
                  features: tuple[str, ...] = ARBITRAGE_FEATURES):
         self.actions = np.linspace(0.0, p_max_kw, n_actions)
         self.seed = seed
         self.tau0 = tau0
-        self.receding = receding
         self.known_cost = known_cost
-        if receding:
-            # cost over the next 96 quarters from any quarter (crossing midnight, the day's prices wrapped)
-            self.fit_kwargs = dict(strategy="full", n_iterations=QUARTERS_PER_DAY, n_estimators=20,
-                                   min_samples_leaf=5, n_jobs=2)
-        else:
-            self.fit_kwargs = dict(ARBITRAGE_FIT_KWARGS)
-        self.fit_kwargs.update(fit_kwargs or {})
+        self.fit_kwargs = {**ARBITRAGE_FIT_KWARGS, **(fit_kwargs or {})}
         self.rng = np.random.default_rng(seed + 11)
         self.features = tuple(features)  # the state the aggregator hands this controller (aggregator.state)
         self.tuples = Transitions(self.features)
@@ -181,13 +174,9 @@ class FqiArbitrage(DefaultController):
         if len(self.tuples) == 0:
             return None
         a = self.tuples.arrays()
-        if not self.receding:
-            model = fit_arbitrage_q(self.actions, a["x"], a["u"], a["power_kw"], a["x_next"], lam_eur_mwh,
-                                    self.seed * 1000 + day, self.known_cost, **self.fit_kwargs)
-            return self._log_fit(day, model)
-        q = a["x"][:, 0].astype(int)
-        c = quarter_cost_eur(a["power_kw"], lam_eur_mwh[q])
-        return self._fit_model(day, a["x"], a["u"], c, a["x_next"], np.zeros(len(c), bool))
+        model = fit_arbitrage_q(self.actions, a["x"], a["u"], a["power_kw"], a["x_next"], lam_eur_mwh,
+                                self.seed * 1000 + day, self.known_cost, **self.fit_kwargs)
+        return self._log_fit(day, model)
 
     def _fit_model(self, day: int, X, U, C, X_next, terminal, fit_kwargs: dict | None = None,
                    cost_measure=None, **log) -> FittedQIteration:

@@ -4,7 +4,8 @@
                                        [--forecast] [--horizon H] [--actions N] [--price-features]
                                        [--baseline-leaf L] [--leaf N] [--shaping] [--hold H] [--known-cost]
                                        [--carry] [--features NAMES] [--price-rank F] [--terminal-credit F]
-                                       [--rule-days N] [--mpc-from RUN_DIR] [--bound-from RUN_DIR] [--json]
+                                       [--rule-days N] [--day-start H] [--mpc-from RUN_DIR] [--bound-from RUN_DIR]
+                                       [--json]
 
 Runs the default controller and one FQI variant on the same plant, days, weather and prices (and
 the perfect-foresight MPC, or takes its daily costs from a finished `dhn simulate --controller fqi
@@ -61,6 +62,12 @@ Variants (they change the learner, never the plant or the cost):
   --rule-days N     the first N days the price-rank rule (fraction 0.25) acts and FQI only records its
                     transitions (demonstrations for the batch), then the harmonic Boltzmann schedule
                     restarted;
+  --day-start H     the learner's day (its episode, the one-day horizon, the daily refit) runs from H:00 to
+                    H:00 the next day instead of from midnight: its time feature is the quarter-hour since
+                    H:00 and each refit prices the stored transitions at the next 24 h's heat prices (known
+                    from H >= 13: the day-ahead auction clears at noon). The horizon's end, where the fit
+                    values stored heat at zero, then lies before the evening's cheap heat instead of before
+                    the night's dear one;
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
@@ -99,7 +106,8 @@ class VariantFqi(FqiArbitrage):
                  price_features: bool = False, baseline_leaf: int | None = None, leaf: int | None = None,
                  shaping: bool = False, hold: int = 1, known_cost: bool = False, carry: bool = False,
                  features: tuple[str, ...] = ARBITRAGE_FEATURES, terminal_credit: float = 0.0,
-                 rule_days: int = 0, rule_fraction: float = 0.25):
+                 rule_days: int = 0, rule_fraction: float = 0.25, day_start_h: int = 0,
+                 lam_run_eur_mwh: np.ndarray | None = None):
         fit_kwargs = {}
         if leaf is not None:
             fit_kwargs["min_samples_leaf"] = leaf
@@ -122,6 +130,10 @@ class VariantFqi(FqiArbitrage):
         self.prev_model = None
         self.hold_left, self.held_kw = 0, 0.0
         self.outdoor_fc = np.zeros(QUARTERS_PER_DAY)
+        self.shift = 4 * int(day_start_h)  # --day-start: the learner's day begins at this quarter-hour
+        self.lam_run = None if lam_run_eur_mwh is None else np.asarray(lam_run_eur_mwh, float)
+        if self.shift and self.lam_run is None:
+            raise ValueError("--day-start needs the run's heat prices")
         if forecast:  # the aggregator's state plus the forecast this controller appends (_x)
             self.tuples = Transitions(self.features + ("outdoor_rest_of_day_c",))
 
@@ -257,7 +269,35 @@ class VariantFqi(FqiArbitrage):
         return self._fit_model(day, X, np.r_[a["u"], a["u"][again]], np.r_[c, c[again]], XN,
                                X[:, 0] >= self.horizon - 1, fit_kwargs=kw, cost_measure=measure)
 
+    def _shifted(self, x: np.ndarray) -> np.ndarray:
+        """x with its quarter-hour counted from the learner's day start (--day-start)."""
+        if not self.shift:
+            return x
+        x = np.array(x, dtype=float)
+        x[0] = (np.rint(x[0]) - self.shift) % QUARTERS_PER_DAY
+        return x
+
+    def _begin_shifted_day(self) -> None:
+        """--day-start: the daily refit at the learner's day start, on the next 24 h's prices."""
+        r0 = self.day * QUARTERS_PER_DAY + self.shift
+        lam = self.lam_run[r0:r0 + QUARTERS_PER_DAY]
+        if len(lam) < QUARTERS_PER_DAY:
+            raise ValueError("--day-start: the run's heat prices end before the learner's last day")
+        self.model = self.fit(lam, self.day)
+        if self.model is not None:
+            warmup = self.random_days + self.rule_days
+            self.tau = 0.0 if self.greedy else harmonic_temperature(max(self.day - warmup, 0), self.tau0) \
+                * self.model.q_spread_
+
     def begin_day(self, ctx, x_day) -> None:
+        if self.shift:
+            r0 = ctx.day * QUARTERS_PER_DAY
+            if not np.allclose(self.lam_run[r0:r0 + QUARTERS_PER_DAY], ctx.lam_eur_mwh):
+                raise ValueError("--day-start: the run's heat prices differ from the day's")
+            self.day, self.lam = ctx.day, ctx.lam_eur_mwh  # the fit waits for the learner's day start
+            self.outdoor_fc = np.asarray(ctx.outdoor_c, dtype=float)
+            self.hold_left = 0
+            return
         self.outdoor_fc = np.asarray(ctx.outdoor_c, dtype=float)
         if self.price_features:
             self.price_cols = self._price_table(np.asarray(ctx.lam_eur_mwh, float))
@@ -269,6 +309,10 @@ class VariantFqi(FqiArbitrage):
             self.tau = harmonic_temperature(max(ctx.day - warmup, 0), self.tau0) * self.model.q_spread_
 
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
+        if self.shift:
+            if quarter == self.shift:
+                self._begin_shifted_day()
+            x = self._shifted(x)
         if self.day < self.random_days and not self.greedy:
             return float(self.rng.choice(self.actions))
         if self.day < self.random_days + self.rule_days and not self.greedy:
@@ -286,6 +330,7 @@ class VariantFqi(FqiArbitrage):
         return u
 
     def end_quarter(self, quarter: int, x, u, power_kw: float, x_next) -> None:
+        x, x_next = self._shifted(x), self._shifted(x_next)
         super().end_quarter(quarter, self._x(quarter, x), u, power_kw, self._x(quarter + 1, x_next))
 
 
@@ -361,6 +406,7 @@ def main() -> int:
     ap.add_argument("--carry", action="store_true")
     ap.add_argument("--terminal-credit", type=float, default=0.0, metavar="F")
     ap.add_argument("--rule-days", type=int, default=0, metavar="N")
+    ap.add_argument("--day-start", type=int, default=0, metavar="H")
     ap.add_argument("--bound-from", type=Path, default=None, metavar="RUN_DIR",
                     help="a finished `dhn simulate --controller fqi` run (same start, seed, data): the share of the "
                          "comfort-matched bound's saving over days 40-80 from its frontier")
@@ -404,6 +450,14 @@ def main() -> int:
     if not QUARTERS_PER_DAY <= a.horizon <= 2 * QUARTERS_PER_DAY:
         print("fqi_variants: error: --horizon must be within 96..192 quarter-hours", file=sys.stderr)
         return 2
+    if not 0 <= a.day_start <= 23:
+        print("fqi_variants: error: --day-start must be an hour 0..23", file=sys.stderr)
+        return 2
+    if a.day_start and (a.carry or a.terminal_credit or a.horizon != QUARTERS_PER_DAY or a.forecast
+                        or a.price_features or a.shaping or a.rule_days):
+        print("fqi_variants: error: --day-start combines only with --known-cost, --tau0, --actions, --leaf, "
+              "--baseline-leaf, --hold, --random-days and --features", file=sys.stderr)
+        return 2
     cfg = sim.RunConfig("fqi", "arbitrage", a.days, a.start, Path("."), seed=a.seed, data=a.data)
     try:
         inputs, scenario, start_row = sim.prepare(cfg)
@@ -416,12 +470,16 @@ def main() -> int:
     nq = a.days * QUARTERS_PER_DAY
     bar = Progress(nq * len(names), "+".join(names))
     arms = {}
+    sl = slice(start_row, start_row + nq + QUARTERS_PER_DAY)  # one day more: --day-start's last window
+    lam_run = thermal_price_eur_mwh(inputs.price_eur_mwh[sl], scenario.chp.gas_eur_mwh, scenario.chp.eta,
+                                    scenario.chp.phi)
     for j, name in enumerate(names):
         if name == "fqi":
             plant = Plant(scenario, inputs, start_row, seed=a.seed, dt_s=cfg.plant_dt_s)
             ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
                              a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping, a.hold,
-                             a.known_cost, a.carry, features, a.terminal_credit, a.rule_days) \
+                             a.known_cost, a.carry, features, a.terminal_credit, a.rule_days,
+                             day_start_h=a.day_start, lam_run_eur_mwh=lam_run) \
                 if a.price_rank is None else PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
@@ -470,6 +528,7 @@ def main() -> int:
                                 float(arms["fqi"].violation_kh[40 * q:80 * q].sum())))
     out["terminal_credit"] = a.terminal_credit
     out["rule_days"] = a.rule_days
+    out["day_start_h"] = a.day_start
     for k, v in out.items():
         print(f"  {k:38s} {v if not isinstance(v, float) else round(v, 4)}")
     if a.json:
