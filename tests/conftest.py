@@ -45,3 +45,7 @@ def pytest_collection_modifyitems(config, items):
         module = item.module.__name__.rsplit(".", 1)[-1]
         if module in PROCESS_MODULES or item.originalname in SLOW_TESTS:
             item.add_marker(pytest.mark.slow)
+        if module in PROCESS_MODULES:
+            # pytest-xdist (`--dist loadgroup`, pyproject's addopts): one module's swarms run one after another on
+            # one worker, and its module-scoped fixtures are built once
+            item.add_marker(pytest.mark.xdist_group(module))

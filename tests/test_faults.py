@@ -18,7 +18,7 @@ asserts on what the plant recorded (plant --result) and what the bus carried (te
 On a failure, the test's tmp_path holds every node's log, the plant's and the aggregator's records and the
 observer's (observer.npz, dhn.records.read_record reads it).
 
-The measured numbers are printed (pytest -s) for the README's fault table.
+The measured numbers are printed (pytest -n 0 -s) for the README's fault table.
 """
 from __future__ import annotations
 

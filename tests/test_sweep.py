@@ -218,6 +218,11 @@ def test_killed_worker_cell_reruns(reference, tmp_path):
     assert_same_cells(out, ref_out, [c.cell_id for c in spec.cells])
 
 
+def _finished_cells(cells: Path) -> list[Path]:
+    """The summaries of finished cells (a cell being written is `.<id>.partial-<pid>/`: pathlib's `*` matches it)."""
+    return [p for p in cells.glob("*/summary.json") if not p.parent.name.startswith(".")]
+
+
 def test_killed_sweep_resumes_without_recomputing(reference, ray_local, tmp_path):
     """kill -9 the whole `dhn sweep` (driver and the Ray it started), rerun: finished cells stay as they are."""
     ref_spec, ref_out = reference
@@ -234,7 +239,7 @@ def test_killed_sweep_resumes_without_recomputing(reference, ray_local, tmp_path
     deadline = time.monotonic() + 240
     finished: list[Path] = []
     while time.monotonic() < deadline and proc.poll() is None:
-        finished = [p for p in cells.glob("*/summary.json")] if cells.is_dir() else []
+        finished = _finished_cells(cells) if cells.is_dir() else []
         if finished:
             break
         time.sleep(0.1)
@@ -248,8 +253,7 @@ def test_killed_sweep_resumes_without_recomputing(reference, ray_local, tmp_path
         time.sleep(0.1)
     assert in_session(proc.pid) == [], [cmdline(p) for p in in_session(proc.pid)]
     assert not (out / "results.csv").exists()
-    done = {p.parent.name: (p.stat().st_ino, p.stat().st_mtime_ns, p.read_bytes())
-            for p in cells.glob("*/summary.json")}
+    done = {p.parent.name: (p.stat().st_ino, p.stat().st_mtime_ns, p.read_bytes()) for p in _finished_cells(cells)}
     assert 1 <= len(done) < 3
     # rerun (on the module's Ray, joined by --address)
     r = subprocess.run(dhn_cmd("sweep", str(spec_path), "--out", str(out), "--address", ray_local, "--quiet"),

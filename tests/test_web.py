@@ -224,7 +224,12 @@ def test_live_dashboard_matches_monitor_once_and_marks_a_killed_agent(browser, t
         assert marked == ["3"]
         assert page.locator("#map path.mark.noagent").count() == 1
         events = page.locator("#events").inner_text()
-        assert "left (1): 3" in events and "joined (8): 0-7" in events, events
+        # the joins of the 8 agents: one event, or a few when their tokens arrive apart (a loaded machine)
+        from dhn.bus.security import parse_ids
+        joins = re.findall(r"joined \((\d+)\): ([\d, -]+)", events)
+        joined = [i for _n, ids in joins for i in parse_ids(ids)]
+        assert "left (1): 3" in events and sorted(joined) == list(range(8)), events
+        assert all(int(n) == len(parse_ids(ids)) for n, ids in joins), joins
         assert "on the substation watchdog (no live agent): 3" in events, events
         shot = tmp_path / "dashboard-live.png"
         page.screenshot(path=str(shot), full_page=True)
