@@ -125,12 +125,14 @@ def fqi_estimator(actions: np.ndarray, seed: int, day: int, **kw) -> FittedQIter
 
 def fit_arbitrage_q(actions: np.ndarray, x: np.ndarray, u: np.ndarray, power_kw: np.ndarray, x_next: np.ndarray,
                     lam_eur_mwh: np.ndarray, random_state: int, known_cost: bool = True,
-                    extra_cost_eur: np.ndarray | None = None, **fit_kwargs) -> FittedQIteration:
+                    extra_cost_eur: np.ndarray | None = None, estimator: type = FittedQIteration,
+                    **fit_kwargs) -> FittedQIteration:
     """The arbitrage learner's daily fit on stored transitions (quarter-hour in column 0), every cost
     recomputed as power x the coming day's heat price `lam_eur_mwh` (96,).  `known_cost`: that price
     is also the estimator's `cost_rate`, so Q = price x M(x, u) + W(x, u) with only the delivered
     power M and the continuation W regressed (README, "What limits the learner").  `extra_cost_eur`:
-    added to each transition's cost, left to the trees (experiments/fqi_variants.py --carry)."""
+    added to each transition's cost, left to the trees (experiments/fqi_variants.py --carry). `estimator`: a
+    FittedQIteration subclass (experiments/fqi_variants.py --per-action)."""
     kw = {**ARBITRAGE_FIT_KWARGS, **fit_kwargs}
     lam = np.asarray(lam_eur_mwh, dtype=float)
     q = np.rint(np.asarray(x)[:, 0]).astype(int)
@@ -141,7 +143,7 @@ def fit_arbitrage_q(actions: np.ndarray, x: np.ndarray, u: np.ndarray, power_kw:
     if known_cost:
         kw["cost_rate"] = quarter_cost_eur(1.0, lam)
         measure = power_kw
-    model = FittedQIteration(actions=actions, random_state=random_state, **kw)
+    model = estimator(actions=actions, random_state=random_state, **kw)
     return model.fit(x, u, c, x_next, q == QUARTERS_PER_DAY - 1, cost_measure=measure)
 
 

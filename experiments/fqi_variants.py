@@ -4,8 +4,8 @@
                                        [--forecast] [--horizon H] [--actions N] [--price-features]
                                        [--baseline-leaf L] [--leaf N] [--shaping] [--hold H] [--known-cost]
                                        [--carry] [--features NAMES] [--price-rank F] [--terminal-credit F]
-                                       [--rule-days N] [--day-start H] [--mpc-from RUN_DIR] [--bound-from RUN_DIR]
-                                       [--json]
+                                       [--rule-days N] [--day-start H] [--per-action] [--mpc-from RUN_DIR]
+                                       [--bound-from RUN_DIR] [--json]
 
 Runs the default controller and one FQI variant on the same plant, days, weather and prices (and
 the perfect-foresight MPC, or takes its daily costs from a finished `dhn simulate --controller fqi
@@ -68,6 +68,10 @@ Variants (they change the learner, never the plant or the cost):
                     from H >= 13: the day-ahead auction clears at noon). The horizon's end, where the fit
                     values stored heat at zero, then lies before the evening's cheap heat instead of before
                     the night's dear one;
+  --per-action      the policy's [x, u] trees (the delivered power M and the continuation W) become one
+                    ensemble per action on x alone (actions taken fewer than 5 x leaf times keep the
+                    pooled [x, u] trees), so that no leaf averages the targets of different actions and
+                    the action's effect is not shrunk by that pooling; the backward sweep stays pooled;
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
@@ -90,12 +94,49 @@ from dhn.aggregator.bound import matched_cost_eur  # noqa: E402
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiArbitrage, Transitions, fit_arbitrage_q  # noqa: E402
 from dhn.aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa: E402
 from dhn.aggregator.exploration import harmonic_temperature  # noqa: E402
+from dhn.aggregator.fqi import FittedQIteration, _Additive, _forest_predict  # noqa: E402
 from dhn.aggregator.state import ARBITRAGE_FEATURES, MEASURED_FEATURES, feature_columns  # noqa: E402
 from dhn.launch import simulate as sim  # noqa: E402
 from dhn.launch.inprocess import run_arm  # noqa: E402
 from dhn.launch.summary import daily_rows  # noqa: E402
 from dhn.plant_sim.plant import Plant  # noqa: E402
 from dhn.progress import Progress  # noqa: E402
+
+
+class _PerActionTrees:
+    """Regression on [x, u] (u last) as one ensemble per action on x; actions without one: the pooled ensemble."""
+
+    def __init__(self, by_action: dict, pooled):
+        self.by_action, self.pooled = by_action, pooled
+
+    def predict(self, Z):
+        out = np.empty(Z.shape[0])
+        u = Z[:, -1]
+        for a in np.unique(u):
+            rows = u == a
+            m = self.by_action.get(float(a))
+            out[rows] = _forest_predict(m, Z[rows, :-1]) if m is not None else _forest_predict(self.pooled, Z[rows])
+        return out
+
+
+class PerActionFqi(FittedQIteration):
+    """FittedQIteration whose global ensembles are fitted per action (--per-action); the sweep's stay pooled."""
+
+    def _fit_forest(self, rs, Z, y):
+        n_jobs = self.n_jobs
+        if self.baseline_leaf is None:
+            return self._per_action(rs, Z, y, n_jobs)
+        base = self._extra_trees(rs, Z[:, :-1], y, self.baseline_leaf, n_jobs)
+        return _Additive(base, self._per_action(rs, Z, y - self._predict(base, Z[:, :-1]), n_jobs))
+
+    def _per_action(self, rs, Z, y, n_jobs):
+        pooled = self._extra_trees(rs, Z, y, self.min_samples_leaf, n_jobs)
+        by_action = {}
+        for a in np.unique(Z[:, -1]):
+            rows = Z[:, -1] == a
+            if rows.sum() >= 5 * self.min_samples_leaf:
+                by_action[float(a)] = self._extra_trees(rs, Z[rows, :-1], y[rows], self.min_samples_leaf, n_jobs)
+        return _PerActionTrees(by_action, pooled)
 
 
 class VariantFqi(FqiArbitrage):
@@ -107,7 +148,7 @@ class VariantFqi(FqiArbitrage):
                  shaping: bool = False, hold: int = 1, known_cost: bool = False, carry: bool = False,
                  features: tuple[str, ...] = ARBITRAGE_FEATURES, terminal_credit: float = 0.0,
                  rule_days: int = 0, rule_fraction: float = 0.25, day_start_h: int = 0,
-                 lam_run_eur_mwh: np.ndarray | None = None):
+                 lam_run_eur_mwh: np.ndarray | None = None, per_action: bool = False):
         fit_kwargs = {}
         if leaf is not None:
             fit_kwargs["min_samples_leaf"] = leaf
@@ -130,6 +171,8 @@ class VariantFqi(FqiArbitrage):
         self.prev_model = None
         self.hold_left, self.held_kw = 0, 0.0
         self.outdoor_fc = np.zeros(QUARTERS_PER_DAY)
+        if per_action:
+            self.fit_kwargs["estimator"] = PerActionFqi
         self.shift = 4 * int(day_start_h)  # --day-start: the learner's day begins at this quarter-hour
         self.lam_run = None if lam_run_eur_mwh is None else np.asarray(lam_run_eur_mwh, float)
         if self.shift and self.lam_run is None:
@@ -407,6 +450,7 @@ def main() -> int:
     ap.add_argument("--terminal-credit", type=float, default=0.0, metavar="F")
     ap.add_argument("--rule-days", type=int, default=0, metavar="N")
     ap.add_argument("--day-start", type=int, default=0, metavar="H")
+    ap.add_argument("--per-action", action="store_true")
     ap.add_argument("--bound-from", type=Path, default=None, metavar="RUN_DIR",
                     help="a finished `dhn simulate --controller fqi` run (same start, seed, data): the share of the "
                          "comfort-matched bound's saving over days 40-80 from its frontier")
@@ -450,6 +494,10 @@ def main() -> int:
     if not QUARTERS_PER_DAY <= a.horizon <= 2 * QUARTERS_PER_DAY:
         print("fqi_variants: error: --horizon must be within 96..192 quarter-hours", file=sys.stderr)
         return 2
+    if a.per_action and (a.horizon != QUARTERS_PER_DAY or a.price_features or a.shaping or not a.known_cost):
+        print("fqi_variants: error: --per-action needs --known-cost and the one-day horizon, without --price-features "
+              "or --shaping", file=sys.stderr)
+        return 2
     if not 0 <= a.day_start <= 23:
         print("fqi_variants: error: --day-start must be an hour 0..23", file=sys.stderr)
         return 2
@@ -479,7 +527,7 @@ def main() -> int:
             ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
                              a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping, a.hold,
                              a.known_cost, a.carry, features, a.terminal_credit, a.rule_days,
-                             day_start_h=a.day_start, lam_run_eur_mwh=lam_run) \
+                             day_start_h=a.day_start, lam_run_eur_mwh=lam_run, per_action=a.per_action) \
                 if a.price_rank is None else PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
@@ -529,6 +577,7 @@ def main() -> int:
     out["terminal_credit"] = a.terminal_credit
     out["rule_days"] = a.rule_days
     out["day_start_h"] = a.day_start
+    out["per_action"] = a.per_action
     for k, v in out.items():
         print(f"  {k:38s} {v if not isinstance(v, float) else round(v, 4)}")
     if a.json:
