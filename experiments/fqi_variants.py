@@ -328,28 +328,28 @@ class VariantFqi(FqiArbitrage):
             raise ValueError("--day-start: the run's heat prices end before the learner's last day")
         self.model = self.fit(lam, self.day)
         if self.model is not None:
-            warmup = self.random_days + self.rule_days
-            self.tau = 0.0 if self.greedy else harmonic_temperature(max(self.day - warmup, 0), self.tau0) \
-                * self.model.q_spread_
+            self.tau = 0.0 if self.greedy else self._temperature()
+
+    def _temperature(self) -> float:
+        """The Boltzmann temperature of today's fit: harmonic cooling restarted after the warm-up days."""
+        warmup = self.random_days + self.rule_days
+        return harmonic_temperature(max(self.day - warmup, 0), self.tau0) * self.model.q_spread_
 
     def begin_day(self, ctx, x_day) -> None:
+        self.outdoor_fc = np.asarray(ctx.outdoor_c, dtype=float)
+        self.hold_left = 0
         if self.shift:
             r0 = ctx.day * QUARTERS_PER_DAY
             if not np.allclose(self.lam_run[r0:r0 + QUARTERS_PER_DAY], ctx.lam_eur_mwh):
                 raise ValueError("--day-start: the run's heat prices differ from the day's")
             self.day, self.lam = ctx.day, ctx.lam_eur_mwh  # the fit waits for the learner's day start
-            self.outdoor_fc = np.asarray(ctx.outdoor_c, dtype=float)
-            self.hold_left = 0
             return
-        self.outdoor_fc = np.asarray(ctx.outdoor_c, dtype=float)
         if self.price_features:
             self.price_cols = self._price_table(np.asarray(ctx.lam_eur_mwh, float))
         super().begin_day(ctx, x_day)
-        self.hold_left = 0
         self.rule.begin_day(ctx, x_day)
         if self.model is not None and not self.greedy and (self.random_days or self.rule_days or self.tau0 != 0.5):
-            warmup = self.random_days + self.rule_days
-            self.tau = harmonic_temperature(max(ctx.day - warmup, 0), self.tau0) * self.model.q_spread_
+            self.tau = self._temperature()
 
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
         if self.shift:
@@ -518,9 +518,9 @@ def main() -> int:
     nq = a.days * QUARTERS_PER_DAY
     bar = Progress(nq * len(names), "+".join(names))
     arms = {}
-    sl = slice(start_row, start_row + nq + QUARTERS_PER_DAY)  # one day more: --day-start's last window
-    lam_run = thermal_price_eur_mwh(inputs.price_eur_mwh[sl], scenario.chp.gas_eur_mwh, scenario.chp.eta,
-                                    scenario.chp.phi)
+    # the run's heat prices and one day more (--day-start's last window)
+    lam_run = thermal_price_eur_mwh(inputs.price_eur_mwh[start_row:start_row + nq + QUARTERS_PER_DAY],
+                                    scenario.chp.gas_eur_mwh, scenario.chp.eta, scenario.chp.phi)
     for j, name in enumerate(names):
         if name == "fqi":
             plant = Plant(scenario, inputs, start_row, seed=a.seed, dt_s=cfg.plant_dt_s)
@@ -535,7 +535,7 @@ def main() -> int:
             arms[name], _ = sim.simulate_arm(name, cfg, scenario, inputs, start_row, bar, j * nq)
     bar.close()
     sl = slice(start_row, start_row + nq)
-    lam = thermal_price_eur_mwh(inputs.price_eur_mwh[sl], scenario.chp.gas_eur_mwh, scenario.chp.eta, scenario.chp.phi)
+    lam = lam_run[:nq]
     # the same daily yardsticks as `dhn simulate` (cost, default's cost, the paper's lower bound, M, MPC)
     rows = daily_rows(arms["fqi"], a.start, a.days, lam, np.asarray(inputs.outdoor_c[sl]), baseline=arms["default"],
                       mpc=arms.get("mpc"), p_max_kw=scenario.chp.max_thermal_kw)
