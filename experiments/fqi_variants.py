@@ -4,7 +4,8 @@
                                        [--forecast] [--horizon H] [--actions N] [--price-features]
                                        [--baseline-leaf L] [--leaf N] [--shaping] [--hold H] [--known-cost]
                                        [--carry] [--features NAMES] [--price-rank F] [--terminal-credit F]
-                                       [--rule-days N] [--day-start H] [--per-action] [--mpc-from RUN_DIR]
+                                       [--rule-days N] [--day-start H] [--per-action] [--learned-mpc]
+                                       [--mpc-from RUN_DIR]
                                        [--bound-from RUN_DIR] [--json]
 
 Runs the default controller and one FQI variant on the same plant, days, weather and prices (and
@@ -72,6 +73,9 @@ Variants (they change the learner, never the plant or the cost):
                     ensemble per action on x alone (actions taken fewer than 5 x leaf times keep the
                     pooled [x, u] trees), so that no leaf averages the targets of different actions and
                     the action's effect is not shrunk by that pooling; the backward sweep stays pooled;
+  --learned-mpc     no FQI: the model-based learner aggregator.learned_mpc (an ARX model of the mean air
+                    temperature fitted each midnight on the measured quarters, a receding-horizon LP on it;
+                    the rule for the first 7 days), a learner of another kind on the same measurements;
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
@@ -95,6 +99,7 @@ from dhn.aggregator.controllers import QUARTERS_PER_DAY, DefaultController, FqiA
 from dhn.aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa: E402
 from dhn.aggregator.exploration import harmonic_temperature  # noqa: E402
 from dhn.aggregator.fqi import FittedQIteration, _Additive, _forest_predict  # noqa: E402
+from dhn.aggregator.learned_mpc import LearnedMpcController  # noqa: E402
 from dhn.aggregator.state import ARBITRAGE_FEATURES, MEASURED_FEATURES, feature_columns  # noqa: E402
 from dhn.launch import simulate as sim  # noqa: E402
 from dhn.launch.inprocess import run_arm  # noqa: E402
@@ -451,6 +456,10 @@ def main() -> int:
     ap.add_argument("--rule-days", type=int, default=0, metavar="N")
     ap.add_argument("--day-start", type=int, default=0, metavar="H")
     ap.add_argument("--per-action", action="store_true")
+    ap.add_argument("--learned-mpc", action="store_true")
+    ap.add_argument("--arx-lags", default="3,3", metavar="NA,NB")
+    ap.add_argument("--arx-tau", default="6,24", metavar="H,...")
+    ap.add_argument("--lmpc-band", default=None, metavar="LO,HI")
     ap.add_argument("--bound-from", type=Path, default=None, metavar="RUN_DIR",
                     help="a finished `dhn simulate --controller fqi` run (same start, seed, data): the share of the "
                          "comfort-matched bound's saving over days 40-80 from its frontier")
@@ -506,6 +515,14 @@ def main() -> int:
         print("fqi_variants: error: --day-start combines only with --known-cost, --tau0, --actions, --leaf, "
               "--baseline-leaf, --hold, --random-days and --features", file=sys.stderr)
         return 2
+    try:
+        na, nb = (int(v) for v in a.arx_lags.split(","))
+        arx_tau = tuple(float(v) for v in a.arx_tau.split(",") if v)
+        lmpc_band = tuple(float(v) for v in a.lmpc_band.split(",")) if a.lmpc_band else None
+    except ValueError:
+        print("fqi_variants: error: --arx-lags NA,NB, --arx-tau H,... and --lmpc-band LO,HI take numbers",
+              file=sys.stderr)
+        return 2
     cfg = sim.RunConfig("fqi", "arbitrage", a.days, a.start, Path("."), seed=a.seed, data=a.data)
     try:
         inputs, scenario, start_row = sim.prepare(cfg)
@@ -529,6 +546,13 @@ def main() -> int:
                              a.known_cost, a.carry, features, a.terminal_credit, a.rule_days,
                              day_start_h=a.day_start, lam_run_eur_mwh=lam_run, per_action=a.per_action) \
                 if a.price_rank is None else PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
+            if a.learned_mpc:
+                ctl = LearnedMpcController.for_inputs(inputs, start_row, scenario.chp.max_thermal_kw,
+                                                      thermal_price_eur_mwh(inputs.price_eur_mwh,
+                                                                            scenario.chp.gas_eur_mwh,
+                                                                            scenario.chp.eta, scenario.chp.phi),
+                                                      air_lags=na, power_lags=nb, tau_h=arx_tau,
+                                                      **({"band_c": lmpc_band} if lmpc_band else {}))
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
         else:
@@ -578,6 +602,10 @@ def main() -> int:
     out["rule_days"] = a.rule_days
     out["day_start_h"] = a.day_start
     out["per_action"] = a.per_action
+    out["learned_mpc"] = a.learned_mpc
+    out["arx"] = {"lags": [na, nb], "tau_h": list(arx_tau), "band": lmpc_band}
+    if a.learned_mpc:
+        out.update({f"learned_mpc_{k}": v for k, v in ctl.stats().items()})
     for k, v in out.items():
         print(f"  {k:38s} {v if not isinstance(v, float) else round(v, 4)}")
     if a.json:

@@ -1,0 +1,117 @@
+"""A model-based learner: receding-horizon MPC on a model of the cluster learned from its own measurements.
+
+Unlike aggregator.mpc (a yardstick that knows the buildings' true parameters and states), this controller
+knows nothing of the buildings: it records the measured mean air temperature and CHP power every
+quarter-hour, refits an ARX model of their relation (aggregator.arx) at every midnight on all the
+quarters recorded so far, and every quarter-hour plans the cheapest CHP powers that
+keep the predicted mean air temperature in the band (aggregator.mpc.solve_lp), over the prices known
+then: to midnight before 13:00, to the next midnight after (the weather perfectly forecast, as for every
+arm). The first `warmup_days` it runs the rule (aggregator.rule), whose
+all-or-nothing schedule excites the model well.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from dhn.aggregator.arx import ArxModel, Weather
+from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext, DefaultController
+from dhn.aggregator.mpc import DEFAULT_BAND_C, SLACK_EUR_PER_K_QUARTER, solve_lp
+from dhn.aggregator.rule import RuleController
+from dhn.aggregator.state import MEASURED_FEATURES
+
+WARMUP_DAYS = 7
+PRICES_KNOWN_FROM_QUARTER = 52
+"""The next day's prices are known from 13:00 (the day-ahead auction clears at noon): the plan's horizon
+ends at midnight before, at the next midnight after."""
+
+
+class LearnedMpcController(DefaultController):
+    """MPC on a learned ARX model of the mean air temperature (see the module doc)."""
+
+    name = "learned_mpc"
+    uses_market = True
+    features = MEASURED_FEATURES
+    HEAVY_STATE = ("model", "weather", "lam_all", "warmup")
+
+    def __init__(self, weather: Weather, lam_all_eur_mwh: np.ndarray, start_row: int, p_max_kw: float,
+                 band_c: tuple[float, float] = DEFAULT_BAND_C, warmup_days: int = WARMUP_DAYS,
+                 u_max_frac: float = 0.95, slack_eur_per_kq: float = SLACK_EUR_PER_K_QUARTER,
+                 prices_known_from_quarter: int = PRICES_KNOWN_FROM_QUARTER, **model_kw):
+        self.weather = weather
+        self.lam_all = np.asarray(lam_all_eur_mwh, dtype=float)
+        self.start_row = int(start_row)
+        self.p_max_kw = float(p_max_kw)
+        self.band_c = (float(band_c[0]), float(band_c[1]))
+        self.warmup_days = int(warmup_days)
+        self.prices_known_from = int(prices_known_from_quarter)
+        self.model_kw = dict(model_kw)
+        self._alphas = ArxModel(**self.model_kw).alphas
+        self.u_max_kw = float(u_max_frac) * self.p_max_kw
+        self.slack = float(slack_eur_per_kq)
+        self.warmup = RuleController(p_max_kw, "arbitrage")
+        self.model: ArxModel | None = None
+        self.day = 0
+        self.rows: list[int] = []
+        self.air_c: list[float] = []
+        self.power_kw: list[float] = []
+        self.last_air_c = float("nan")
+        self.filt_kw: np.ndarray | None = None
+        self.fit_log: list[dict] = []
+        self.log: list[dict] = []
+
+    @classmethod
+    def for_inputs(cls, inputs, start_row: int, p_max_kw: float, lam_all_eur_mwh: np.ndarray, **kw):
+        w = Weather(np.asarray(inputs.outdoor_c), np.asarray(inputs.solar_w_m2), np.asarray(inputs.wind_m_s))
+        return cls(w, lam_all_eur_mwh, start_row, p_max_kw, **kw)
+
+    def _weather(self, rows: np.ndarray) -> Weather:
+        w = self.weather
+        return Weather(w.outdoor_c[rows], w.solar_w_m2[rows], w.wind_m_s[rows])
+
+    def begin_day(self, ctx: DayContext, x_day: np.ndarray) -> None:
+        self.day = ctx.day
+        self.warmup.begin_day(ctx, x_day)
+
+    def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
+        row = self.start_row + self.day * QUARTERS_PER_DAY + quarter
+        m = self.model
+        if m is None or len(self.air_c) < max(m.air_lags, m.power_lags):
+            return self.warmup.setpoint_kw(quarter, x)
+        # the horizon: to the end of the last day whose prices are known
+        n = QUARTERS_PER_DAY * (2 if quarter >= self.prices_known_from else 1) - quarter
+        n = min(n, len(self.lam_all) - row, len(self.weather.outdoor_c) - row)
+        rows = np.arange(row, row + n)
+        air_hist = np.r_[self.air_c[len(self.air_c) - m.air_lags + 1:], float(x[1])]
+        p_hist = np.asarray(self.power_kw[len(self.power_kw) - m.power_lags + 1:])
+        free, gain = m.predict_affine(air_hist, p_hist,
+                                               self.filt_kw, self._weather(rows), (rows % QUARTERS_PER_DAY) // 4)
+        plan, res = solve_lp(self.lam_all[rows], free, gain, self.band_c[0], self.band_c[1], self.u_max_kw,
+                             self.slack)
+        u = float(min(max(plan[0], 0.0), self.u_max_kw))
+        self.log.append({"row": row, "horizon": n, "setpoint_kw": u, "pred_air_c": float(free[0] + gain[0] @ plan)})
+        return u
+
+    def end_quarter(self, quarter: int, x, u, power_kw: float, x_next) -> None:
+        self.warmup.end_quarter(quarter, x, u, power_kw, x_next)
+        self.rows.append(self.start_row + self.day * QUARTERS_PER_DAY + quarter)
+        self.air_c.append(float(x[1]))
+        self.power_kw.append(float(power_kw))
+        self.last_air_c = float(x_next[1])
+        alphas = self._alphas
+        p = float(power_kw)
+        self.filt_kw = np.full(alphas.size, p) if self.filt_kw is None else self.filt_kw + alphas * (p - self.filt_kw)
+        if self.log and self.log[-1]["row"] == self.rows[-1]:
+            self.log[-1]["air_c"] = self.last_air_c
+
+    def end_day(self, peak_kw: float, x_next_day: np.ndarray) -> None:
+        if self.day + 1 < self.warmup_days:
+            return
+        rows = np.asarray(self.rows)
+        self.model = ArxModel(**self.model_kw).fit(np.r_[self.air_c, self.last_air_c], np.asarray(self.power_kw),
+                                    self._weather(rows), (rows % QUARTERS_PER_DAY) // 4)
+        self.fit_log.append({"day": self.day, "one_step_rmse_c": self.model.rmse_c_, "fit_s": 0.0})
+
+    def stats(self) -> dict:
+        err = [r["air_c"] - r["pred_air_c"] for r in self.log if "air_c" in r]
+        return {"fits": len(self.fit_log),
+                "one_step_air_error_rmse_c": float(np.sqrt(np.mean(np.square(err)))) if err else None}
