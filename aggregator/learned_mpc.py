@@ -1,21 +1,22 @@
 """A model-based learner: receding-horizon MPC on a model of the cluster learned from its own measurements.
 
 Unlike aggregator.mpc (a yardstick that knows the buildings' true parameters and states), this controller
-knows nothing of the buildings: it records the measured mean air temperature and CHP power every
-quarter-hour, refits an ARX model of their relation (aggregator.arx) at every midnight on all the
-quarters recorded so far, and every quarter-hour plans the cheapest CHP powers that
-keep the predicted mean air temperature in the band (aggregator.mpc.solve_lp), over the prices known
-then: to midnight before 13:00, to the next midnight after (the weather perfectly forecast, as for every
-arm). The first `warmup_days` it runs the rule (aggregator.rule), whose
-all-or-nothing schedule excites the model well.
+knows nothing of the buildings. It records the measured mean air temperature and CHP power every
+quarter-hour and refits a model of their relation at every midnight on all the quarters recorded so far
+(aggregator.response_model: the mean air temperature as filtered power, weather and time of day). Every
+quarter-hour it plans the cheapest CHP powers that keep the predicted mean air temperature in the band
+(aggregator.mpc.solve_lp; the prediction shifted by the measured minus the modelled temperature now, as
+the yardstick MPC does), over the prices known then: to midnight before 13:00, to the next midnight after
+(the weather perfectly forecast, as for every arm). The first `warmup_days` it runs the rule
+(aggregator.rule), whose all-or-nothing schedule excites the model well.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from dhn.aggregator.arx import ArxModel, Weather
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext, DefaultController
 from dhn.aggregator.mpc import DEFAULT_BAND_C, SLACK_EUR_PER_K_QUARTER, solve_lp
+from dhn.aggregator.response_model import FilterBankModel, Weather
 from dhn.aggregator.rule import RuleController
 from dhn.aggregator.state import MEASURED_FEATURES
 
@@ -26,7 +27,7 @@ ends at midnight before, at the next midnight after."""
 
 
 class LearnedMpcController(DefaultController):
-    """MPC on a learned ARX model of the mean air temperature (see the module doc)."""
+    """MPC on a learned model of the mean air temperature (see the module doc)."""
 
     name = "learned_mpc"
     uses_market = True
@@ -45,17 +46,15 @@ class LearnedMpcController(DefaultController):
         self.warmup_days = int(warmup_days)
         self.prices_known_from = int(prices_known_from_quarter)
         self.model_kw = dict(model_kw)
-        self._alphas = ArxModel(**self.model_kw).alphas
         self.u_max_kw = float(u_max_frac) * self.p_max_kw
         self.slack = float(slack_eur_per_kq)
         self.warmup = RuleController(p_max_kw, "arbitrage")
-        self.model: ArxModel | None = None
+        self.model: FilterBankModel | None = None
         self.day = 0
         self.rows: list[int] = []
         self.air_c: list[float] = []
         self.power_kw: list[float] = []
         self.last_air_c = float("nan")
-        self.filt_kw: np.ndarray | None = None
         self.fit_log: list[dict] = []
         self.log: list[dict] = []
 
@@ -75,16 +74,14 @@ class LearnedMpcController(DefaultController):
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
         row = self.start_row + self.day * QUARTERS_PER_DAY + quarter
         m = self.model
-        if m is None or len(self.air_c) < max(m.air_lags, m.power_lags):
+        if m is None:
             return self.warmup.setpoint_kw(quarter, x)
         # the horizon: to the end of the last day whose prices are known
         n = QUARTERS_PER_DAY * (2 if quarter >= self.prices_known_from else 1) - quarter
         n = min(n, len(self.lam_all) - row, len(self.weather.outdoor_c) - row)
         rows = np.arange(row, row + n)
-        air_hist = np.r_[self.air_c[len(self.air_c) - m.air_lags + 1:], float(x[1])]
-        p_hist = np.asarray(self.power_kw[len(self.power_kw) - m.power_lags + 1:])
-        free, gain = m.predict_affine(air_hist, p_hist,
-                                               self.filt_kw, self._weather(rows), (rows % QUARTERS_PER_DAY) // 4)
+        free, gain = m.predict_affine(self._weather(rows), rows % QUARTERS_PER_DAY)
+        free = free + (float(x[1]) - m.output_c())
         plan, res = solve_lp(self.lam_all[rows], free, gain, self.band_c[0], self.band_c[1], self.u_max_kw,
                              self.slack)
         u = float(min(max(plan[0], 0.0), self.u_max_kw))
@@ -97,9 +94,9 @@ class LearnedMpcController(DefaultController):
         self.air_c.append(float(x[1]))
         self.power_kw.append(float(power_kw))
         self.last_air_c = float(x_next[1])
-        alphas = self._alphas
-        p = float(power_kw)
-        self.filt_kw = np.full(alphas.size, p) if self.filt_kw is None else self.filt_kw + alphas * (p - self.filt_kw)
+        if self.model is not None:
+            row = np.array([self.rows[-1]])
+            self.model.advance(power_kw, self._weather(row), row % QUARTERS_PER_DAY)
         if self.log and self.log[-1]["row"] == self.rows[-1]:
             self.log[-1]["air_c"] = self.last_air_c
 
@@ -107,8 +104,9 @@ class LearnedMpcController(DefaultController):
         if self.day + 1 < self.warmup_days:
             return
         rows = np.asarray(self.rows)
-        self.model = ArxModel(**self.model_kw).fit(np.r_[self.air_c, self.last_air_c], np.asarray(self.power_kw),
-                                    self._weather(rows), (rows % QUARTERS_PER_DAY) // 4)
+        self.model = FilterBankModel(**self.model_kw).fit(np.r_[self.air_c, self.last_air_c],
+                                                          np.asarray(self.power_kw), self._weather(rows),
+                                                          rows % QUARTERS_PER_DAY)
         self.fit_log.append({"day": self.day, "one_step_rmse_c": self.model.rmse_c_, "fit_s": 0.0})
 
     def stats(self) -> dict:

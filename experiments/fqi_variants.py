@@ -73,9 +73,11 @@ Variants (they change the learner, never the plant or the cost):
                     ensemble per action on x alone (actions taken fewer than 5 x leaf times keep the
                     pooled [x, u] trees), so that no leaf averages the targets of different actions and
                     the action's effect is not shrunk by that pooling; the backward sweep stays pooled;
-  --learned-mpc     no FQI: the model-based learner aggregator.learned_mpc (an ARX model of the mean air
-                    temperature fitted each midnight on the measured quarters, a receding-horizon LP on it;
-                    the rule for the first 7 days), a learner of another kind on the same measurements;
+  --learned-mpc     no FQI: the model-based learner aggregator.learned_mpc (a filter-bank model of the mean
+                    air temperature fitted each midnight on the measured quarters, a receding-horizon LP on
+                    it over the known prices; the rule for the first 7 days), a learner of another kind on
+                    the same measurements; --lmpc-taus H,... its filters' time constants (h), --lmpc-band
+                    LO,HI its band on the mean air temperature;
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
@@ -457,8 +459,7 @@ def main() -> int:
     ap.add_argument("--day-start", type=int, default=0, metavar="H")
     ap.add_argument("--per-action", action="store_true")
     ap.add_argument("--learned-mpc", action="store_true")
-    ap.add_argument("--arx-lags", default="3,3", metavar="NA,NB")
-    ap.add_argument("--arx-tau", default="6,24", metavar="H,...")
+    ap.add_argument("--lmpc-taus", default=None, metavar="H,...")
     ap.add_argument("--lmpc-band", default=None, metavar="LO,HI")
     ap.add_argument("--bound-from", type=Path, default=None, metavar="RUN_DIR",
                     help="a finished `dhn simulate --controller fqi` run (same start, seed, data): the share of the "
@@ -516,11 +517,10 @@ def main() -> int:
               "--baseline-leaf, --hold, --random-days and --features", file=sys.stderr)
         return 2
     try:
-        na, nb = (int(v) for v in a.arx_lags.split(","))
-        arx_tau = tuple(float(v) for v in a.arx_tau.split(",") if v)
+        lmpc_taus = tuple(float(v) for v in a.lmpc_taus.split(",") if v) if a.lmpc_taus else None
         lmpc_band = tuple(float(v) for v in a.lmpc_band.split(",")) if a.lmpc_band else None
     except ValueError:
-        print("fqi_variants: error: --arx-lags NA,NB, --arx-tau H,... and --lmpc-band LO,HI take numbers",
+        print("fqi_variants: error: --lmpc-taus H,... and --lmpc-band LO,HI take numbers",
               file=sys.stderr)
         return 2
     cfg = sim.RunConfig("fqi", "arbitrage", a.days, a.start, Path("."), seed=a.seed, data=a.data)
@@ -551,8 +551,8 @@ def main() -> int:
                                                       thermal_price_eur_mwh(inputs.price_eur_mwh,
                                                                             scenario.chp.gas_eur_mwh,
                                                                             scenario.chp.eta, scenario.chp.phi),
-                                                      air_lags=na, power_lags=nb, tau_h=arx_tau,
-                                                      **({"band_c": lmpc_band} if lmpc_band else {}))
+                                                      **({"band_c": lmpc_band} if lmpc_band else {}),
+                                                      **({"tau_h": lmpc_taus} if lmpc_taus else {}))
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
         else:
@@ -603,7 +603,7 @@ def main() -> int:
     out["day_start_h"] = a.day_start
     out["per_action"] = a.per_action
     out["learned_mpc"] = a.learned_mpc
-    out["arx"] = {"lags": [na, nb], "tau_h": list(arx_tau), "band": lmpc_band}
+    out["lmpc"] = {"tau_h": lmpc_taus, "band": lmpc_band}
     if a.learned_mpc:
         out.update({f"learned_mpc_{k}": v for k, v in ctl.stats().items()})
     for k, v in out.items():

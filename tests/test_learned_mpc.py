@@ -1,5 +1,5 @@
-"""The model-based learner: the ARX model of the mean air temperature (aggregator/arx.py) and the MPC
-on it (aggregator/learned_mpc.py)."""
+"""The model-based learner: the filter-bank model of the mean air temperature (aggregator/response_model.py)
+and the MPC on it (aggregator/learned_mpc.py)."""
 from __future__ import annotations
 
 import datetime as dt
@@ -7,63 +7,62 @@ import datetime as dt
 import numpy as np
 import pytest
 
-from dhn.aggregator.arx import ArxModel, Weather, filtered
 from dhn.aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh
 from dhn.aggregator.learned_mpc import LearnedMpcController
+from dhn.aggregator.response_model import FilterBankModel, Weather, exogenous
 from dhn.aggregator.rule import RuleController
 from dhn.launch.inprocess import run_arm
 from dhn.launch.simulate import RunConfig, prepare
 from dhn.plant_sim.plant import Plant
 
 
-def synthetic(n=3000, seed=0, lags=(2, 2), tau_h=(6.0,)):
-    """Data from an ARX system of the model's own structure, with known coefficients and no noise."""
+def synthetic(n=2000, seed=0, tau_h=(0.5, 4.0, 32.0)):
+    """Air temperatures from a filter-bank system of the model's own structure (known coefficients, no
+    noise), the inputs drawn at random; the model's own recursion is the reference."""
     rng = np.random.default_rng(seed)
-    na, nb = lags
-    truth = ArxModel(na, nb, tau_h=tau_h)
-    hour = (np.arange(n) // 4) % 24
-    w = Weather(5 + 3 * np.sin(np.arange(n) / 200.0), rng.uniform(0, 200, (n, 4)), rng.uniform(0, 8, n))
+    qod = np.arange(n) % 96
+    w = Weather(5 + 3 * np.sin(np.arange(n) / 200.0) + rng.normal(0, 1, n), rng.uniform(0, 200, (n, 4)),
+                rng.uniform(0, 8, n))
     p = rng.uniform(0, 1000, n)
-    # stable: air lags sum to 0.9; 1 MWh-quarter raises the air ~0.1 K in the long run
-    coef = np.r_[[0.7, 0.2][:na], [6e-5, 3e-5][:nb], [1e-5] * len(tau_h), 0.02, [1e-4, 2e-4, 3e-4, 1e-4],
-                 -0.001, 1.6 + 0.05 * np.sin(np.arange(24) / 4.0)]
-    truth.coef_ = coef
-    f = filtered(p, truth.alphas)
-    y = np.empty(n + 1)
-    y[:max(na, nb)] = 20.0
-    for k in range(max(na, nb) - 1, n):
-        ys = y[k - np.arange(na)]
-        ps = p[k - np.arange(nb)]
-        j = na + nb + len(tau_h)   # first weather coefficient
-        y[k + 1] = (coef[:na] @ ys + coef[na:na + nb] @ ps + coef[na + nb:j] @ f[k] + coef[j] * w.outdoor_c[k]
-                    + coef[j + 1:j + 5] @ w.solar_w_m2[k] + coef[j + 5] * w.wind_m_s[k] * (y[k] - w.outdoor_c[k])
-                    + coef[-24:][hour[k]])
-    return truth, y, p, w, hour, f
+    truth = FilterBankModel(tau_h)
+    n_exo = exogenous(w).shape[1]
+    truth.coef_ = np.r_[rng.normal(0, 1e-3, len(tau_h)), rng.normal(0, 0.05, n_exo * len(tau_h)),
+                        rng.normal(0, 0.2, 6), rng.normal(0, 0.5, len(tau_h)), 20.0]
+    u = np.column_stack([p, exogenous(w)])
+    f = truth._run(u, np.repeat(u[0][:, None], len(tau_h), axis=1))
+    y = np.r_[20.0, truth._features(f, np.arange(n), qod) @ truth.coef_]
+    return truth, y, p, w, qod
 
 
-def test_fit_recovers_a_known_arx_system():
-    truth, y, p, w, hour, _ = synthetic()
-    m = ArxModel(2, 2, ridge=0.0, tau_h=(6.0,)).fit(y, p, w, hour)
-    np.testing.assert_allclose(m.coef_, truth.coef_, rtol=1e-5, atol=1e-8)
+def test_fit_recovers_a_known_filter_bank_system():
+    truth, y, p, w, qod = synthetic()
+    m = FilterBankModel(truth.tau_h, ridge=0.0).fit(y, p, w, qod)
+    np.testing.assert_allclose(m.coef_, truth.coef_, rtol=1e-6, atol=1e-9)
     assert m.rmse_c_ < 1e-8
+    assert m.output_c() == pytest.approx(y[-1])
 
 
-def test_affine_prediction_equals_simulating_the_powers():
-    truth, y, p, w, hour, f = synthetic()
-    k, n = 2000, 96
-    free, gain = truth.predict_affine(y[k - 1:k + 1], p[k - 1:k], f[k - 1],
-                                      Weather(w.outdoor_c[k:k + n], w.solar_w_m2[k:k + n], w.wind_m_s[k:k + n]),
-                                      hour[k:k + n])
-    np.testing.assert_allclose(free + gain @ p[k:k + n], y[k + 1:k + n + 1], atol=1e-9)
-    # causal: a power never acts on an earlier temperature
-    assert np.allclose(np.triu(gain, 1), 0.0)
-    assert gain[0, 0] == pytest.approx(truth.coef_[2] + truth.coef_[4] * truth.alphas[0])
+def test_affine_prediction_equals_advancing_the_model_on_the_powers():
+    truth, y, p, w, qod = synthetic()
+    k, n = 1500, 96
+    m = FilterBankModel(truth.tau_h, ridge=0.0).fit(y[:k + 1], p[:k], Weather(w.outdoor_c[:k], w.solar_w_m2[:k],
+                                                                               w.wind_m_s[:k]), qod[:k])
+    ahead = Weather(w.outdoor_c[k:k + n], w.solar_w_m2[k:k + n], w.wind_m_s[k:k + n])
+    free, gain = m.predict_affine(ahead, qod[k:k + n])
+    np.testing.assert_allclose(free + gain @ p[k:k + n], y[k + 1:k + n + 1], atol=1e-8)
+    assert np.allclose(np.triu(gain, 1), 0.0)            # causal: a power never acts on an earlier quarter
+    for j in range(3):                                   # advance() walks the same trajectory
+        m.advance(p[k + j], Weather(w.outdoor_c[k + j:k + j + 1], w.solar_w_m2[k + j:k + j + 1],
+                                    w.wind_m_s[k + j:k + j + 1]), qod[k + j:k + j + 1])
+        assert m.output_c() == pytest.approx(y[k + j + 1], abs=1e-8)
 
 
-def test_fit_rejects_mismatched_lengths():
+def test_fit_rejects_bad_input():
+    w = Weather(np.zeros(10), np.zeros((10, 4)), np.zeros(10))
     with pytest.raises(ValueError, match="air_c needs"):
-        ArxModel().fit(np.zeros(10), np.zeros(10), Weather(np.zeros(10), np.zeros((10, 4)), np.zeros(10)),
-                       np.zeros(10, int))
+        FilterBankModel().fit(np.zeros(10), np.zeros(10), w, np.zeros(10, int))
+    with pytest.raises(ValueError, match="positive"):
+        FilterBankModel(tau_h=(1.0, 0.0))
 
 
 def test_learned_mpc_beats_its_warmup_rule_and_keeps_the_mean_in_band():
