@@ -29,7 +29,7 @@ ends at midnight before, at the next midnight after."""
 class LearnedMpcController(DefaultController):
     """MPC on a learned model of the mean air temperature (see the module doc)."""
 
-    name = "learned_mpc"
+    name = "lmpc"
     uses_market = True
     features = MEASURED_FEATURES
     HEAVY_STATE = ("model", "weather", "lam_all", "warmup")

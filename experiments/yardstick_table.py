@@ -18,7 +18,7 @@ import numpy as np
 
 from dhn.records import SummaryFileError, read_summary
 
-ARMS = ("default", "rule", "fqi", "mpc", "bound")
+ARMS = ("default", "rule", "fqi", "lmpc", "mpc", "bound")
 
 
 class RunFolderError(Exception):

@@ -39,6 +39,8 @@ def _run_options(p: argparse.ArgumentParser, out_required: bool = True) -> None:
     p.add_argument("--plant-dt", type=float, default=60.0, help="plant step, s (<= 60)")
     p.add_argument("--dispatch-dt", type=float, default=60.0, help="dispatch interval, s (<= 60)")
     p.add_argument("--no-mpc", action="store_true", help="skip the perfect-foresight MPC yardstick")
+    p.add_argument("--no-lmpc", action="store_true",
+                   help="fqi arbitrage runs: skip the model-based learner's arm (aggregator/learned_mpc.py)")
     p.add_argument("--heating", choices=("radiator", "floor"), default=None,
                    help="the buildings' heating system (default: the scenario's, radiators)")
     p.add_argument("--band", type=band_arg, default=None, metavar="LO,HI",
@@ -136,8 +138,8 @@ def run_config(a):
     from dhn.launch.simulate import RunConfig
     return RunConfig(controller=a.controller, objective=a.objective, days=a.days, start=a.start, out=a.out,
                      buildings=a.buildings, seed=a.seed, data=a.data, scenario=a.scenario, plant_dt_s=a.plant_dt,
-                     dispatch_dt_s=a.dispatch_dt, progress=not a.quiet, mpc=not a.no_mpc, **_run_physics(a),
-                     **_peak_policy(a))
+                     dispatch_dt_s=a.dispatch_dt, progress=not a.quiet, mpc=not a.no_mpc,
+                     lmpc=not a.no_lmpc, **_run_physics(a), **_peak_policy(a))
 
 
 def cmd_simulate(a) -> int:

@@ -32,6 +32,8 @@ ARM_STYLE = {
     "default": dict(color="#444444", label="default (thermostats)"),
     "fqi": dict(color="#d62728", label="FQI (this work)"),
     "mpc": dict(color="#1f77b4", label="MPC (perfect foresight)"),
+    "lmpc": dict(color="#ff7f0e", label="learned-model MPC"),
+    "rule": dict(color="#8c564b", label="rule (cheapest quarters)"),
     "random": dict(color="#2ca02c", label="random setpoints"),
 }
 

@@ -49,6 +49,8 @@ class RunConfig:
     """The buildings' heating system, "radiator" or "floor" (`--heating`); None: the scenario's."""
     rule: bool = True
     """fqi runs: also simulate the rule-based baseline (aggregator.rule)."""
+    lmpc: bool = True
+    """fqi arbitrage runs: also simulate the model-based learner (aggregator.learned_mpc)."""
     bound: bool = True
     """fqi runs: also solve the per-building perfect-foresight bound (aggregator.bound, launch.yardsticks)."""
     bound_matched: bool = True
@@ -90,9 +92,15 @@ def prepare(cfg: RunConfig):
 def simulate_arm(name: str, cfg: RunConfig, scenario: Scenario, inputs, start_row: int,
                  bar: Progress | None = None, offset: int = 0) -> tuple[ArmResult, object]:
     """One arm in-process on a fresh plant: (its results, its controller); "mpc" is the perfect-foresight MPC
-    of the run's objective (aggregator.mpc: least cost, or least daily peak)."""
+    of the run's objective (aggregator.mpc: least cost, or least daily peak); "lmpc" the model-based learner
+    (aggregator.learned_mpc)."""
     plant = make_plant(cfg, scenario, inputs, start_row)
-    if name == "mpc":
+    if name == "lmpc":
+        from dhn.aggregator.learned_mpc import LearnedMpcController
+        chp = scenario.chp
+        lam_all = thermal_price_eur_mwh(inputs.price_eur_mwh, chp.gas_eur_mwh, chp.eta, chp.phi)
+        ctl = LearnedMpcController.for_inputs(inputs, start_row, chp.max_thermal_kw, lam_all, band_c=cfg.band_c)
+    elif name == "mpc":
         from dhn.aggregator.mpc import MpcController, PeakMpcController
         mpc_class = PeakMpcController if cfg.objective == "peak" else MpcController
         ctl = mpc_class.for_plant(plant, inputs, band_c=cfg.band_c)
@@ -119,6 +127,8 @@ def arm_names(cfg: RunConfig) -> list[str]:
         arms.append("rule")
     if cfg.mpc:
         arms.append("mpc")
+    if cfg.lmpc and cfg.objective == "arbitrage":
+        arms.append("lmpc")
     return arms + ["fqi"]
 
 

@@ -20,8 +20,8 @@ from dhn.aggregator.costs import arbitrage_lower_bound_eur, metric_m, quarter_co
 from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C
 
 DAILY_KEYS = ("day", "date", "heat_mwh", "cost_eur", "peak_kw", "baseline_cost_eur", "baseline_peak_kw",
-              "baseline_comfort_violation_kh", "mpc_cost_eur", "rule_cost_eur", "bound_cost_eur", "bound_peak_kw",
-              "tracking_rmse_kw", "lower_bound_eur", "metric_M",
+              "baseline_comfort_violation_kh", "mpc_cost_eur", "rule_cost_eur", "lmpc_cost_eur", "bound_cost_eur",
+              "bound_peak_kw", "tracking_rmse_kw", "lower_bound_eur", "metric_M",
               "mean_outdoor_c", "pipe_loss_mwh", "comfort_violation_kh", "min_air_c", "max_air_c")
 
 
@@ -48,7 +48,7 @@ def tracking_rmse_kw(arm, d: int, band_c: tuple[float, float] = (COMFORT_MIN_C, 
 def daily_rows(main, start: dt.date, days: int, lam: np.ndarray, outdoor_c: np.ndarray,
                baseline=None, mpc=None, p_max_kw: float = 1100.0,
                band_c: tuple[float, float] = (COMFORT_MIN_C, COMFORT_MAX_C)) -> list[dict]:
-    # rule_cost_eur, bound_cost_eur and bound_peak_kw are filled by launch.yardsticks
+    # rule_cost_eur, lmpc_cost_eur, bound_cost_eur and bound_peak_kw are filled by launch.yardsticks
     """One dict per day with the DAILY_KEYS of docs/INTERFACES.md."""
     rows = []
     for d in range(days):
@@ -59,7 +59,8 @@ def daily_rows(main, start: dt.date, days: int, lam: np.ndarray, outdoor_c: np.n
             "cost_eur": cost,
             "peak_kw": float(_day(main.chp_kw, d).max()),
             "baseline_cost_eur": None, "baseline_peak_kw": None, "baseline_comfort_violation_kh": None,
-            "mpc_cost_eur": None, "rule_cost_eur": None, "bound_cost_eur": None, "bound_peak_kw": None,
+            "mpc_cost_eur": None, "rule_cost_eur": None, "lmpc_cost_eur": None, "bound_cost_eur": None,
+            "bound_peak_kw": None,
             "tracking_rmse_kw": tracking_rmse_kw(main, d, band_c),
             "lower_bound_eur": None, "metric_M": None,
             "mean_outdoor_c": float(_day(outdoor_c, d).mean()),

@@ -198,9 +198,10 @@ def run_yardsticks(cfg, scenario, inputs, start_row: int, arms: dict, controller
     keys (band_c, heating, bound_share, comfort_kh_per_building_day, the bound's block)."""
     days = cfg.days
     more: dict = {"band_c": [float(cfg.band_c[0]), float(cfg.band_c[1])], "heating": scenario.heating}
-    rule, mpc = arms.get("rule"), arms.get("mpc")
+    rule, mpc, lmpc = arms.get("rule"), arms.get("mpc"), arms.get("lmpc")
     for d, row in enumerate(daily):
         row.setdefault("rule_cost_eur", None)
+        row.setdefault("lmpc_cost_eur", None)
         row.setdefault("bound_cost_eur", None)
         row.setdefault("bound_peak_kw", None)
         sl = slice(d * QUARTERS_PER_DAY, (d + 1) * QUARTERS_PER_DAY)
@@ -208,6 +209,8 @@ def run_yardsticks(cfg, scenario, inputs, start_row: int, arms: dict, controller
             row["rule_cost_eur"] = float(np.sum(quarter_cost_eur(rule.chp_kw[sl], lam[sl])))
             if cfg.objective == "peak":
                 row["rule_peak_kw"] = float(np.max(rule.chp_kw[sl]))
+        if lmpc is not None:
+            row["lmpc_cost_eur"] = float(np.sum(quarter_cost_eur(lmpc.chp_kw[sl], lam[sl])))
         if mpc is not None and cfg.objective == "peak":
             row["mpc_peak_kw"] = float(np.max(mpc.chp_kw[sl]))
     if cfg.controller != "fqi":

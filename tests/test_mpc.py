@@ -118,7 +118,7 @@ def test_observer_variant_runs_without_reading_the_plant(embedded):
 def test_simulate_runs_the_mpc_arm(tmp_path):
     cfg = RunConfig("fqi", "arbitrage", 1, START, out=tmp_path / "run", progress=False)
     s = simulate(cfg)
-    assert s["arms"] == ["default", "rule", "mpc", "fqi"]
+    assert s["arms"] == ["default", "rule", "mpc", "lmpc", "fqi"]
     row = s["daily"][0]
     assert row["mpc_cost_eur"] is not None and row["mpc_cost_eur"] < row["baseline_cost_eur"]
 
