@@ -376,8 +376,15 @@ class BoundResult:
 
 def matched_cost_eur(frontier, budget_kh: float) -> float:
     """A lower bound on the least cost with at most `budget_kh` K h outside the band, from a frontier of
-    (mu, K h, cost) points: max over them of cost(mu) + mu (K h(mu) - budget) (weak duality; exact at grid points)."""
-    return max(cost + mu * (kh - budget_kh) for mu, kh, cost in frontier)
+    (mu, K h, cost) points: max over them of cost(mu) + mu (K h(mu) - budget) (weak duality; exact at grid points).
+
+    A budget below the K h of the frontier's strictest point (the highest comfort price: the strict bound,
+    whose K h are those its LP cannot avoid) is held at that point's: an arm that is more comfortable on the
+    plant than the strict LP on its own model is compared with the strict bound."""
+    frontier = list(frontier)
+    strictest_kh = max(frontier)[1]
+    budget = max(float(budget_kh), strictest_kh)
+    return max(cost + mu * (kh - budget) for mu, kh, cost in frontier)
 
 
 def solve_bound(bld, inputs, start_row: int, days: int, x0: np.ndarray, band_c: tuple[float, float],

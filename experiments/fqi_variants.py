@@ -106,7 +106,7 @@ from dhn.aggregator.state import ARBITRAGE_FEATURES, MEASURED_FEATURES, feature_
 from dhn.launch import simulate as sim  # noqa: E402
 from dhn.launch.inprocess import run_arm  # noqa: E402
 from dhn.launch.summary import daily_rows  # noqa: E402
-from dhn.plant_sim.plant import Plant  # noqa: E402
+from dhn.launch.yardsticks import days_to_learn  # noqa: E402
 from dhn.progress import Progress  # noqa: E402
 
 
@@ -426,7 +426,8 @@ def _mpc_costs(run_dir: Path, cfg: sim.RunConfig) -> tuple[np.ndarray, np.ndarra
         s = json.loads(f.read_text())
     except (OSError, ValueError) as e:
         raise sim.InputError(f"{f}: not a readable summary ({e})") from None
-    for key, want in (("start", cfg.start.isoformat()), ("seed", cfg.seed), ("objective", "arbitrage")):
+    for key, want in (("start", cfg.start.isoformat()), ("seed", cfg.seed), ("objective", "arbitrage"),
+                      ("band_c", [float(v) for v in cfg.band_c]), ("heating", cfg.heating or "radiator")):
         if s.get(key) != want:
             raise sim.InputError(f"{f}: {key} is {s.get(key)!r}, this run needs {want!r}")
     daily = s.get("daily", [])
@@ -461,6 +462,8 @@ def main() -> int:
     ap.add_argument("--learned-mpc", action="store_true")
     ap.add_argument("--lmpc-taus", default=None, metavar="H,...")
     ap.add_argument("--lmpc-band", default=None, metavar="LO,HI")
+    ap.add_argument("--heating", choices=("radiator", "floor"), default=None)
+    ap.add_argument("--band", default=None, metavar="LO,HI", help="the run's comfort band (dhn simulate --band)")
     ap.add_argument("--bound-from", type=Path, default=None, metavar="RUN_DIR",
                     help="a finished `dhn simulate --controller fqi` run (same start, seed, data): the share of the "
                          "comfort-matched bound's saving over days 40-80 from its frontier")
@@ -519,11 +522,13 @@ def main() -> int:
     try:
         lmpc_taus = tuple(float(v) for v in a.lmpc_taus.split(",") if v) if a.lmpc_taus else None
         lmpc_band = tuple(float(v) for v in a.lmpc_band.split(",")) if a.lmpc_band else None
+        run_band = {"band_c": tuple(float(v) for v in a.band.split(","))} if a.band else {}
     except ValueError:
-        print("fqi_variants: error: --lmpc-taus H,... and --lmpc-band LO,HI take numbers",
+        print("fqi_variants: error: --lmpc-taus H,..., --lmpc-band LO,HI and --band LO,HI take numbers",
               file=sys.stderr)
         return 2
-    cfg = sim.RunConfig("fqi", "arbitrage", a.days, a.start, Path("."), seed=a.seed, data=a.data)
+    cfg = sim.RunConfig("fqi", "arbitrage", a.days, a.start, Path("."), seed=a.seed, data=a.data, heating=a.heating,
+                        **run_band)
     try:
         inputs, scenario, start_row = sim.prepare(cfg)
         mpc, mpc_run_default = _mpc_costs(a.mpc_from, cfg) if a.mpc_from else (None, None)
@@ -540,7 +545,7 @@ def main() -> int:
                                     scenario.chp.gas_eur_mwh, scenario.chp.eta, scenario.chp.phi)
     for j, name in enumerate(names):
         if name == "fqi":
-            plant = Plant(scenario, inputs, start_row, seed=a.seed, dt_s=cfg.plant_dt_s)
+            plant = sim.make_plant(cfg, scenario, inputs, start_row)
             ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
                              a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping, a.hold,
                              a.known_cost, a.carry, features, a.terminal_credit, a.rule_days,
@@ -551,7 +556,7 @@ def main() -> int:
                                                       thermal_price_eur_mwh(inputs.price_eur_mwh,
                                                                             scenario.chp.gas_eur_mwh,
                                                                             scenario.chp.eta, scenario.chp.phi),
-                                                      **({"band_c": lmpc_band} if lmpc_band else {}),
+                                                      band_c=lmpc_band or cfg.band_c,
                                                       **({"tau_h": lmpc_taus} if lmpc_taus else {}))
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
@@ -598,6 +603,11 @@ def main() -> int:
     if a.bound_from is not None and a.days >= 80:
         out.update(_bound_share(a.bound_from, cost[late].sum(), base[late].sum(),
                                 float(arms["fqi"].violation_kh[40 * q:80 * q].sum())))
+    out["kh_days40_80"] = float(arms["fqi"].violation_kh[40 * q:80 * q].sum()) if a.days >= 80 else None
+    if a.bound_from is not None and a.days >= 50:
+        daily = json.loads((a.bound_from / "summary.json").read_text())["daily"][:a.days]
+        bound_d = np.array([r["bound_cost_eur"] for r in daily])
+        out["days_to_learn"] = days_to_learn((base - cost, base - bound_d))
     out["terminal_credit"] = a.terminal_credit
     out["rule_days"] = a.rule_days
     out["day_start_h"] = a.day_start

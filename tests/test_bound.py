@@ -43,6 +43,18 @@ def test_comfort_price_trades_kelvin_hours_for_cost():
     assert np.allclose(free[0], 0.0) and free[1].sum() > 0.3     # nothing bought at no price on comfort
 
 
+def test_matched_cost_is_the_weak_dual_and_held_at_the_strict_bound_below_its_kelvin_hours():
+    # (mu EUR/K h, K h, cost EUR): the strict solve (highest price) still leaves 10 K h it cannot avoid
+    frontier = [(0.05, 500.0, 100.0), (0.5, 60.0, 140.0), (5000.0, 10.0, 180.0)]
+    assert B.matched_cost_eur(frontier, 60.0) == pytest.approx(140.0)            # exact at a grid point
+    # between grid points: the best supporting line, cost(mu) + mu (K h(mu) - budget)
+    assert B.matched_cost_eur(frontier, 200.0) == pytest.approx(100.0 + 0.05 * 300)
+    # an arm more comfortable than the strict LP (5 K h < 10 K h) is compared with the strict bound, not
+    # with 180 + 5000 x 5 EUR
+    assert B.matched_cost_eur(frontier, 5.0) == pytest.approx(180.0)
+    assert B.matched_cost_eur(frontier, 0.0) == pytest.approx(180.0)
+
+
 def _plant(n_buildings=2, days=1):
     from dhn.plant_sim.catalog import load_data_and_scenario
     from dhn.plant_sim.plant import Plant
