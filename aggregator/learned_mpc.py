@@ -6,8 +6,9 @@ quarter-hour and refits a model of their relation at every midnight on all the q
 (aggregator.response_model: the mean air temperature as filtered power, weather and time of day). Every
 quarter-hour it plans the cheapest CHP powers that keep the predicted mean air temperature in the band
 (aggregator.mpc.solve_lp; the prediction shifted by the measured minus the modelled temperature now, as
-the yardstick MPC does), over the prices known then: to midnight before 13:00, to the next midnight after
-(the weather perfectly forecast, as for every arm). The first `warmup_days` it runs the rule
+the yardstick MPC does), to the end of the next day: on the next day's prices from 13:00, when they are
+published, and before on today's prices again (a persistence forecast); the weather is perfectly
+forecast, as for every arm. The first `warmup_days` it runs the rule
 (aggregator.rule), whose all-or-nothing schedule excites the model well.
 """
 from __future__ import annotations
@@ -22,8 +23,9 @@ from dhn.aggregator.state import MEASURED_FEATURES
 
 WARMUP_DAYS = 7
 PRICES_KNOWN_FROM_QUARTER = 52
-"""The next day's prices are known from 13:00 (the day-ahead auction clears at noon): the plan's horizon
-ends at midnight before, at the next midnight after."""
+"""The next day's prices are known from 13:00 (the day-ahead auction clears at noon). The plan always runs
+to the end of the next day; before 13:00 it prices the next day like today (a persistence forecast, if
+`forecast_prices`; otherwise the plan ends at midnight)."""
 
 
 class LearnedMpcController(DefaultController):
@@ -37,7 +39,8 @@ class LearnedMpcController(DefaultController):
     def __init__(self, weather: Weather, lam_all_eur_mwh: np.ndarray, start_row: int, p_max_kw: float,
                  band_c: tuple[float, float] = DEFAULT_BAND_C, warmup_days: int = WARMUP_DAYS,
                  u_max_frac: float = 0.95, slack_eur_per_kq: float = SLACK_EUR_PER_K_QUARTER,
-                 prices_known_from_quarter: int = PRICES_KNOWN_FROM_QUARTER, **model_kw):
+                 prices_known_from_quarter: int = PRICES_KNOWN_FROM_QUARTER, forecast_prices: bool = True,
+                 **model_kw):
         self.weather = weather
         self.lam_all = np.asarray(lam_all_eur_mwh, dtype=float)
         self.start_row = int(start_row)
@@ -45,6 +48,7 @@ class LearnedMpcController(DefaultController):
         self.band_c = (float(band_c[0]), float(band_c[1]))
         self.warmup_days = int(warmup_days)
         self.prices_known_from = int(prices_known_from_quarter)
+        self.forecast_prices = bool(forecast_prices)
         self.model_kw = dict(model_kw)
         self.u_max_kw = float(u_max_frac) * self.p_max_kw
         self.slack = float(slack_eur_per_kq)
@@ -72,20 +76,24 @@ class LearnedMpcController(DefaultController):
         self.warmup.begin_day(ctx, x_day)
 
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
+        """Plan the horizon on the model refitted last midnight; the first quarter's power is the setpoint."""
         row = self.start_row + self.day * QUARTERS_PER_DAY + quarter
         m = self.model
         if m is None:
             return self.warmup.setpoint_kw(quarter, x)
-        # the horizon: to the end of the last day whose prices are known
-        n = QUARTERS_PER_DAY * (2 if quarter >= self.prices_known_from else 1) - quarter
+        # the horizon: to the end of the next day, on the prices known now (PRICES_KNOWN_FROM_QUARTER)
+        known = QUARTERS_PER_DAY * (2 if quarter >= self.prices_known_from else 1) - quarter
+        n = 2 * QUARTERS_PER_DAY - quarter if self.forecast_prices else known
         n = min(n, len(self.lam_all) - row, len(self.weather.outdoor_c) - row)
         rows = np.arange(row, row + n)
+        lam = self.lam_all[rows].copy()
+        lam[known:] = self.lam_all[rows[known:] - QUARTERS_PER_DAY]   # tomorrow priced like today
         free, gain = m.predict_affine(self._weather(rows), rows % QUARTERS_PER_DAY)
         free = free + (float(x[1]) - m.output_c())
-        plan, res = solve_lp(self.lam_all[rows], free, gain, self.band_c[0], self.band_c[1], self.u_max_kw,
-                             self.slack)
+        plan, res = solve_lp(lam, free, gain, self.band_c[0], self.band_c[1], self.u_max_kw, self.slack)
         u = float(min(max(plan[0], 0.0), self.u_max_kw))
-        self.log.append({"row": row, "horizon": n, "setpoint_kw": u, "pred_air_c": float(free[0] + gain[0] @ plan)})
+        self.log.append({"row": row, "horizon": n, "known": min(known, n), "setpoint_kw": u,
+                         "pred_air_c": float(free[0] + gain[0] @ plan)})
         return u
 
     def end_quarter(self, quarter: int, x, u, power_kw: float, x_next) -> None:

@@ -77,7 +77,10 @@ Variants (they change the learner, never the plant or the cost):
                     air temperature fitted each midnight on the measured quarters, a receding-horizon LP on
                     it over the known prices; the rule for the first 7 days), a learner of another kind on
                     the same measurements; --lmpc-taus H,... its filters' time constants (h), --lmpc-band
-                    LO,HI its band on the mean air temperature;
+                    LO,HI its band on the mean air temperature, --lmpc-known-from Q the quarter-hour from which it
+                    plans on the next day's prices (default 52, 13:00; 0 looks to the next midnight always,
+                    with prices not yet published: a diagnostic), --lmpc-no-forecast ends the plan at midnight
+                    before 13:00 instead of pricing the next day like today;
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
@@ -461,6 +464,8 @@ def main() -> int:
     ap.add_argument("--per-action", action="store_true")
     ap.add_argument("--learned-mpc", action="store_true")
     ap.add_argument("--lmpc-taus", default=None, metavar="H,...")
+    ap.add_argument("--lmpc-known-from", type=int, default=None, metavar="Q")
+    ap.add_argument("--lmpc-no-forecast", action="store_true")
     ap.add_argument("--lmpc-band", default=None, metavar="LO,HI")
     ap.add_argument("--heating", choices=("radiator", "floor"), default=None)
     ap.add_argument("--band", default=None, metavar="LO,HI", help="the run's comfort band (dhn simulate --band)")
@@ -557,6 +562,9 @@ def main() -> int:
                                                                             scenario.chp.gas_eur_mwh,
                                                                             scenario.chp.eta, scenario.chp.phi),
                                                       band_c=lmpc_band or cfg.band_c,
+                                                      **({} if a.lmpc_known_from is None else
+                                                         {"prices_known_from_quarter": a.lmpc_known_from}),
+                                                      forecast_prices=not a.lmpc_no_forecast,
                                                       **({"tau_h": lmpc_taus} if lmpc_taus else {}))
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
@@ -613,7 +621,8 @@ def main() -> int:
     out["day_start_h"] = a.day_start
     out["per_action"] = a.per_action
     out["learned_mpc"] = a.learned_mpc
-    out["lmpc"] = {"tau_h": lmpc_taus, "band": lmpc_band}
+    out["lmpc"] = {"tau_h": lmpc_taus, "band": lmpc_band, "known_from": a.lmpc_known_from,
+                   "forecast_prices": not a.lmpc_no_forecast}
     if a.learned_mpc:
         out.update({f"learned_mpc_{k}": v for k, v in ctl.stats().items()})
     for k, v in out.items():

@@ -76,8 +76,9 @@ def test_learned_mpc_beats_its_warmup_rule_and_keeps_the_mean_in_band():
     assert ctl.fit_log[-1]["one_step_rmse_c"] < 0.1    # measured 0.036 K
     learned = slice(192, 384)
     assert len(ctl.log) == 192                        # one plan per quarter once the model exists
-    horizons = [r["horizon"] for r in ctl.log[:96]]
-    assert horizons[0] == 96 and horizons[51] == 45 and horizons[52] == 140   # prices known from 13:00
+    # to the end of the next day, whose prices are known from 13:00 (before: today's again)
+    assert [ctl.log[q]["horizon"] for q in (0, 51, 52, 95)] == [192, 141, 140, 97]
+    assert [ctl.log[q]["known"] for q in (0, 51, 52, 95)] == [96, 45, 140, 97]
     mean_air = arm.mean_air_c[learned]
     assert mean_air.min() > 19.3 and mean_air.max() < 20.7, (mean_air.min(), mean_air.max())
     st = ctl.stats()
