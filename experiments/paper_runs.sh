@@ -53,6 +53,13 @@ for seed in 1 2; do   # other seeds (other buildings, other exploration): these 
   python experiments/fqi_variants.py "${opt[@]}" --seed $seed --known-cost --json | tail -1
   python experiments/fqi_variants.py "${opt[@]}" --seed $seed --known-cost --tau0 2 --json | tail -1
 done
+# the model-based learner (the arm lmpc of arbitrage80) and its variants (docs/RESULTS.md, "A model-based learner")
+for v in "" "--lmpc-no-forecast" "--lmpc-taus 0.25,0.75,2,6,18,54,160" "--lmpc-band 19.45,20.5" "--lmpc-band 19.55,20.5" \
+         "--lmpc-known-from 0"; do
+  # shellcheck disable=SC2086
+  python experiments/fqi_variants.py "${opt[@]}" --mpc-from "$out/arbitrage80" --bound-from "$out/arbitrage80" \
+    --learned-mpc $v --json | tail -1
+done
 for r in default80 tracking7 arbitrage80 peak80; do dhn report "$out/$r"; done
 python experiments/gym_compare.py --days 10 "${opt[@]}"
 python bench/bench_plant.py "${opt[@]}"

@@ -63,3 +63,14 @@ def test_quarter_peak_run_records_one_tuple_per_quarter_whose_costs_sum_to_the_p
     assert t["u"].shape == (2 * 96,) and list(np.unique(t["day"])) == [0, 1]
     for d in s["daily"]:
         assert np.isclose(t["c"][t["day"] == d["day"]].sum(), d["peak_kw"], rtol=1e-9)
+
+
+def test_the_learned_model_mpc_is_an_arm_of_fqi_arbitrage_runs_only():
+    from dhn.launch.cli import build_parser, run_config
+    from dhn.launch.simulate import arm_names
+    start = dt.date(2014, 1, 1)
+    assert arm_names(RunConfig("fqi", "arbitrage", 1, start, None)) == ["default", "rule", "mpc", "lmpc", "fqi"]
+    assert "lmpc" not in arm_names(RunConfig("fqi", "peak", 1, start, None))
+    assert arm_names(RunConfig("rule", "arbitrage", 1, start, None)) == ["rule"]
+    a = build_parser().parse_args(["simulate", "--controller", "fqi", "--no-lmpc", "--out", "x"])
+    assert arm_names(run_config(a)) == ["default", "rule", "mpc", "fqi"]
