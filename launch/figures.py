@@ -260,11 +260,14 @@ def arbitrage_overview(run) -> Figure:
     mpc = d["mpc_cost_eur"]
     lb = d["lower_bound_eur"]
     has_mpc = np.any(np.isfinite(mpc))
+    lmpc = run.daily_cost_eur("lmpc") if "lmpc" in run.arms else None
     mk = dict(marker="o", ms=3, lw=1.2)
     ax_cost.plot(days, base, color=arm_color("default"), label="default", **mk)
     ax_cost.plot(days, fqi, color=arm_color("fqi"), label="FQI", **mk)
     if has_mpc:
         ax_cost.plot(days, mpc, color=arm_color("mpc"), label="MPC", **mk)
+    if lmpc is not None:
+        ax_cost.plot(days, lmpc, color=arm_color("lmpc"), label="learned-model MPC", **mk)
     if np.any(np.isfinite(lb)):
         ax_cost.plot(days, lb, color="0.6", ls=":", lw=1.0, label="lower bound")
     ax_cost.set_ylabel("daily cost [€]")
@@ -277,11 +280,15 @@ def arbitrage_overview(run) -> Figure:
     ax_cum.plot(days, cum(fqi), color=arm_color("fqi"), label="FQI")
     if has_mpc:
         ax_cum.plot(days, cum(mpc), color=arm_color("mpc"), label="MPC")
+    if lmpc is not None:
+        ax_cum.plot(days, cum(lmpc), color=arm_color("lmpc"), label="learned-model MPC")
     tot_b = np.nansum(base)
     if tot_b:
         txt = f"FQI saving: {100 * (1 - np.nansum(fqi) / tot_b):.1f} %"
         if has_mpc:
             txt += f"   MPC saving: {100 * (1 - np.nansum(mpc) / tot_b):.1f} %"
+        if lmpc is not None:
+            txt += f"   learned-model MPC saving: {100 * (1 - np.nansum(lmpc) / tot_b):.1f} %"
         ax_cum.text(0.01, 0.95, txt, transform=ax_cum.transAxes, va="top", fontsize=8,
                     bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
     ax_cum.set_ylabel("cumulative cost [€]")
