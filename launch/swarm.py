@@ -617,8 +617,8 @@ def cmd_swarm(a) -> int:
         return 2
     cfg = RunConfig(controller=a.controller, objective=a.objective, days=a.days, start=a.start, out=a.out,
                     buildings=a.buildings, seed=a.seed, data=a.data, scenario=a.scenario, plant_dt_s=a.plant_dt,
-                    dispatch_dt_s=a.dispatch_dt, progress=not a.quiet, mpc=not a.no_mpc, **_peak_policy(a),
-                    **_run_physics(a))
+                    dispatch_dt_s=a.dispatch_dt, progress=not a.quiet, mpc=not a.no_mpc, lmpc=not a.no_lmpc,
+                    **_peak_policy(a), **_run_physics(a))
     opt = SwarmOptions(agents_per_process=a.agents_per_process, router=a.router, listen=a.listen,
                        realtime=a.realtime, prefix=a.prefix, apply=getattr(a, "apply", "award"),
                        valve_timing=getattr(a, "valve_timing", "deferred"),
