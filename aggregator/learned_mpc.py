@@ -40,7 +40,7 @@ class LearnedMpcController(DefaultController):
                  band_c: tuple[float, float] = DEFAULT_BAND_C, warmup_days: int = WARMUP_DAYS,
                  u_max_frac: float = 0.95, slack_eur_per_kq: float = SLACK_EUR_PER_K_QUARTER,
                  prices_known_from_quarter: int = PRICES_KNOWN_FROM_QUARTER, forecast_prices: bool = True,
-                 **model_kw):
+                 days_ahead: int = 1, **model_kw):
         self.weather = weather
         self.lam_all = np.asarray(lam_all_eur_mwh, dtype=float)
         self.start_row = int(start_row)
@@ -49,6 +49,9 @@ class LearnedMpcController(DefaultController):
         self.warmup_days = int(warmup_days)
         self.prices_known_from = int(prices_known_from_quarter)
         self.forecast_prices = bool(forecast_prices)
+        if days_ahead < 1:
+            raise ValueError("LearnedMpcController: days_ahead must be >= 1")
+        self.days_ahead = int(days_ahead)
         self.model_kw = dict(model_kw)
         self.u_max_kw = float(u_max_frac) * self.p_max_kw
         self.slack = float(slack_eur_per_kq)
@@ -82,12 +85,15 @@ class LearnedMpcController(DefaultController):
         if m is None:
             return self.warmup.setpoint_kw(quarter, x)
         # the horizon: to the end of the next day, on the prices known now (PRICES_KNOWN_FROM_QUARTER)
-        known = QUARTERS_PER_DAY * (2 if quarter >= self.prices_known_from else 1) - quarter
-        n = 2 * QUARTERS_PER_DAY - quarter if self.forecast_prices else known
+        known_days = 2 if quarter >= self.prices_known_from else 1
+        known = QUARTERS_PER_DAY * known_days - quarter
+        n = (1 + self.days_ahead) * QUARTERS_PER_DAY - quarter if self.forecast_prices else known
         n = min(n, len(self.lam_all) - row, len(self.weather.outdoor_c) - row)
         rows = np.arange(row, row + n)
         lam = self.lam_all[rows].copy()
-        lam[known:] = self.lam_all[rows[known:] - QUARTERS_PER_DAY]   # tomorrow priced like today
+        # the days not yet published priced like the last published one
+        last_day = self.start_row + (self.day + known_days - 1) * QUARTERS_PER_DAY
+        lam[known:] = self.lam_all[last_day + rows[known:] % QUARTERS_PER_DAY]
         free, gain = m.predict_affine(self._weather(rows), rows % QUARTERS_PER_DAY)
         free = free + (float(x[1]) - m.output_c())
         plan, res = solve_lp(lam, free, gain, self.band_c[0], self.band_c[1], self.u_max_kw, self.slack)

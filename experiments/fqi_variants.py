@@ -80,7 +80,9 @@ Variants (they change the learner, never the plant or the cost):
                     LO,HI its band on the mean air temperature, --lmpc-known-from Q the quarter-hour from which it
                     plans on the next day's prices (default 52, 13:00; 0 looks to the next midnight always,
                     with prices not yet published: a diagnostic), --lmpc-no-forecast ends the plan at midnight
-                    before 13:00 instead of pricing the next day like today;
+                    before 13:00 instead of pricing the next day like today, --lmpc-days-ahead D plans to the end
+                    of day D after today (default 1), the unpublished days priced like the last published,
+                    --lmpc-umax F its largest setpoint as a share of P_max (default 0.95);
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
@@ -466,6 +468,8 @@ def main() -> int:
     ap.add_argument("--lmpc-taus", default=None, metavar="H,...")
     ap.add_argument("--lmpc-known-from", type=int, default=None, metavar="Q")
     ap.add_argument("--lmpc-no-forecast", action="store_true")
+    ap.add_argument("--lmpc-days-ahead", type=int, default=1, metavar="D")
+    ap.add_argument("--lmpc-umax", type=float, default=0.95, metavar="F")
     ap.add_argument("--lmpc-band", default=None, metavar="LO,HI")
     ap.add_argument("--heating", choices=("radiator", "floor"), default=None)
     ap.add_argument("--band", default=None, metavar="LO,HI", help="the run's comfort band (dhn simulate --band)")
@@ -565,6 +569,7 @@ def main() -> int:
                                                       **({} if a.lmpc_known_from is None else
                                                          {"prices_known_from_quarter": a.lmpc_known_from}),
                                                       forecast_prices=not a.lmpc_no_forecast,
+                                                      days_ahead=a.lmpc_days_ahead, u_max_frac=a.lmpc_umax,
                                                       **({"tau_h": lmpc_taus} if lmpc_taus else {}))
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
@@ -622,7 +627,8 @@ def main() -> int:
     out["per_action"] = a.per_action
     out["learned_mpc"] = a.learned_mpc
     out["lmpc"] = {"tau_h": lmpc_taus, "band": lmpc_band, "known_from": a.lmpc_known_from,
-                   "forecast_prices": not a.lmpc_no_forecast}
+                   "forecast_prices": not a.lmpc_no_forecast, "days_ahead": a.lmpc_days_ahead,
+                   "u_max_frac": a.lmpc_umax}
     if a.learned_mpc:
         out.update({f"learned_mpc_{k}": v for k, v in ctl.stats().items()})
     for k, v in out.items():
