@@ -221,7 +221,7 @@ def test_swarm_fqi_refits_daily_like_simulate(tmp_path):
     assert r.returncode == 0, r.stderr[-4000:]
     summary = json.loads((out / "summary.json").read_text())
     _healthy(summary)
-    assert summary["arms"] == ["default", "rule", "fqi"] and len(summary["fit_log"]) == 1
+    assert summary["arms"] == ["default", "rule", "lmpc", "fqi"] and len(summary["fit_log"]) == 1
     ref = _simulate(tmp_path, "fqi", days=2, buildings=10, mpc=False)
     assert_same_daily(ref["daily"], summary["daily"])
     a, b = np.load(out / "tuples.npz"), np.load(tmp_path / "ref-fqi" / "tuples.npz")
