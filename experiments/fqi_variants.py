@@ -82,7 +82,8 @@ Variants (they change the learner, never the plant or the cost):
                     with prices not yet published: a diagnostic), --lmpc-no-forecast ends the plan at midnight
                     before 13:00 instead of pricing the next day like today, --lmpc-days-ahead D plans to the end
                     of day D after today (default 1), the unpublished days priced like the last published,
-                    --lmpc-umax F its largest setpoint as a share of P_max (default 0.95);
+                    --lmpc-umax F its largest setpoint as a share of P_max (default 0.95), --lmpc-drop
+                    sun,wind leaves the sun's and/or the wind's forecast out of its model and plan;
   --price-rank F    no learner: a rule that asks full CHP power in the day's cheapest-heat fraction F
                     of the quarter-hours and nothing otherwise (the bids keep comfort), a reference
                     for what a price-aware schedule gets on this plant.
@@ -107,6 +108,7 @@ from dhn.aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa
 from dhn.aggregator.exploration import harmonic_temperature  # noqa: E402
 from dhn.aggregator.fqi import FittedQIteration, _Additive, _forest_predict  # noqa: E402
 from dhn.aggregator.learned_mpc import LearnedMpcController  # noqa: E402
+from dhn.aggregator.response_model import Weather  # noqa: E402
 from dhn.aggregator.state import ARBITRAGE_FEATURES, MEASURED_FEATURES, feature_columns  # noqa: E402
 from dhn.launch import simulate as sim  # noqa: E402
 from dhn.launch.inprocess import run_arm  # noqa: E402
@@ -470,6 +472,7 @@ def main() -> int:
     ap.add_argument("--lmpc-no-forecast", action="store_true")
     ap.add_argument("--lmpc-days-ahead", type=int, default=1, metavar="D")
     ap.add_argument("--lmpc-umax", type=float, default=0.95, metavar="F")
+    ap.add_argument("--lmpc-drop", default="", metavar="sun,wind")
     ap.add_argument("--lmpc-band", default=None, metavar="LO,HI")
     ap.add_argument("--heating", choices=("radiator", "floor"), default=None)
     ap.add_argument("--band", default=None, metavar="LO,HI", help="the run's comfort band (dhn simulate --band)")
@@ -500,6 +503,9 @@ def main() -> int:
     if a.shaping and not {"mean_air_c", "outdoor_c", "mean_air_ema6h_c"} <= set(features):
         print("fqi_variants: error: --shaping needs mean_air_c, outdoor_c and mean_air_ema6h_c in --features",
               file=sys.stderr)
+        return 2
+    if not set(filter(None, a.lmpc_drop.split(","))) <= {"sun", "wind"}:
+        print("fqi_variants: error: --lmpc-drop takes sun, wind or sun,wind", file=sys.stderr)
         return 2
     if a.hold < 1:
         print("fqi_variants: error: --hold must be >= 1", file=sys.stderr)
@@ -571,6 +577,10 @@ def main() -> int:
                                                       forecast_prices=not a.lmpc_no_forecast,
                                                       days_ahead=a.lmpc_days_ahead, u_max_frac=a.lmpc_umax,
                                                       **({"tau_h": lmpc_taus} if lmpc_taus else {}))
+                w = ctl.weather   # --lmpc-drop: inputs the model and the plan do without (held at zero)
+                ctl.weather = Weather(w.outdoor_c,
+                                      np.zeros_like(w.solar_w_m2) if "sun" in a.lmpc_drop else w.solar_w_m2,
+                                      np.zeros_like(w.wind_m_s) if "wind" in a.lmpc_drop else w.wind_m_s)
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
         else:
@@ -628,7 +638,7 @@ def main() -> int:
     out["learned_mpc"] = a.learned_mpc
     out["lmpc"] = {"tau_h": lmpc_taus, "band": lmpc_band, "known_from": a.lmpc_known_from,
                    "forecast_prices": not a.lmpc_no_forecast, "days_ahead": a.lmpc_days_ahead,
-                   "u_max_frac": a.lmpc_umax}
+                   "u_max_frac": a.lmpc_umax, "drop": a.lmpc_drop}
     if a.learned_mpc:
         out.update({f"learned_mpc_{k}": v for k, v in ctl.stats().items()})
     for k, v in out.items():
