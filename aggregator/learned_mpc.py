@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext, DefaultController
+from dhn.aggregator.costs import thermal_price_eur_mwh
 from dhn.aggregator.mpc import DEFAULT_BAND_C, SLACK_EUR_PER_K_QUARTER, solve_lp
 from dhn.aggregator.response_model import FilterBankModel, Weather
 from dhn.aggregator.rule import RuleController
@@ -66,9 +67,13 @@ class LearnedMpcController(DefaultController):
         self.log: list[dict] = []
 
     @classmethod
-    def for_inputs(cls, inputs, start_row: int, p_max_kw: float, lam_all_eur_mwh: np.ndarray, **kw):
+    def for_plant(cls, plant, inputs, **kw) -> LearnedMpcController:
+        """The learner for this freshly built plant: its CHP's heat price and limit, its start row, the
+        weather of `inputs` (no building parameter is read)."""
+        chp = plant.scenario.chp
+        lam = thermal_price_eur_mwh(inputs.price_eur_mwh, chp.gas_eur_mwh, chp.eta, chp.phi)
         w = Weather(np.asarray(inputs.outdoor_c), np.asarray(inputs.solar_w_m2), np.asarray(inputs.wind_m_s))
-        return cls(w, lam_all_eur_mwh, start_row, p_max_kw, **kw)
+        return cls(w, lam, plant.start_row, chp.max_thermal_kw, **kw)
 
     def _weather(self, rows: np.ndarray) -> Weather:
         w = self.weather

@@ -91,6 +91,7 @@ Variants (they change the learner, never the plant or the cost):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import json
 import sys
@@ -108,7 +109,6 @@ from dhn.aggregator.costs import quarter_cost_eur, thermal_price_eur_mwh  # noqa
 from dhn.aggregator.exploration import harmonic_temperature  # noqa: E402
 from dhn.aggregator.fqi import FittedQIteration, _Additive, _forest_predict  # noqa: E402
 from dhn.aggregator.learned_mpc import LearnedMpcController  # noqa: E402
-from dhn.aggregator.response_model import Weather  # noqa: E402
 from dhn.aggregator.state import ARBITRAGE_FEATURES, MEASURED_FEATURES, feature_columns  # noqa: E402
 from dhn.launch import simulate as sim  # noqa: E402
 from dhn.launch.inprocess import run_arm  # noqa: E402
@@ -561,26 +561,23 @@ def main() -> int:
     for j, name in enumerate(names):
         if name == "fqi":
             plant = sim.make_plant(cfg, scenario, inputs, start_row)
-            ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
-                             a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping, a.hold,
-                             a.known_cost, a.carry, features, a.terminal_credit, a.rule_days,
-                             day_start_h=a.day_start, lam_run_eur_mwh=lam_run, per_action=a.per_action) \
-                if a.price_rank is None else PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
             if a.learned_mpc:
-                ctl = LearnedMpcController.for_inputs(inputs, start_row, scenario.chp.max_thermal_kw,
-                                                      thermal_price_eur_mwh(inputs.price_eur_mwh,
-                                                                            scenario.chp.gas_eur_mwh,
-                                                                            scenario.chp.eta, scenario.chp.phi),
-                                                      band_c=lmpc_band or cfg.band_c,
-                                                      **({} if a.lmpc_known_from is None else
-                                                         {"prices_known_from_quarter": a.lmpc_known_from}),
-                                                      forecast_prices=not a.lmpc_no_forecast,
-                                                      days_ahead=a.lmpc_days_ahead, u_max_frac=a.lmpc_umax,
-                                                      **({"tau_h": lmpc_taus} if lmpc_taus else {}))
+                ctl = LearnedMpcController.for_plant(
+                    plant, inputs, band_c=lmpc_band or cfg.band_c, forecast_prices=not a.lmpc_no_forecast,
+                    days_ahead=a.lmpc_days_ahead, u_max_frac=a.lmpc_umax,
+                    **({} if a.lmpc_known_from is None else {"prices_known_from_quarter": a.lmpc_known_from}),
+                    **({"tau_h": lmpc_taus} if lmpc_taus else {}))
                 w = ctl.weather   # --lmpc-drop: inputs the model and the plan do without (held at zero)
-                ctl.weather = Weather(w.outdoor_c,
-                                      np.zeros_like(w.solar_w_m2) if "sun" in a.lmpc_drop else w.solar_w_m2,
-                                      np.zeros_like(w.wind_m_s) if "wind" in a.lmpc_drop else w.wind_m_s)
+                ctl.weather = dataclasses.replace(
+                    w, **({"solar_w_m2": np.zeros_like(w.solar_w_m2)} if "sun" in a.lmpc_drop else {}),
+                    **({"wind_m_s": np.zeros_like(w.wind_m_s)} if "wind" in a.lmpc_drop else {}))
+            elif a.price_rank is not None:
+                ctl = PriceRankRule(scenario.chp.max_thermal_kw, a.price_rank)
+            else:
+                ctl = VariantFqi(scenario.chp.max_thermal_kw, a.seed, a.random_days, a.tau0, a.forecast, a.horizon,
+                                 a.actions, a.price_features, a.baseline_leaf, a.leaf, a.shaping, a.hold,
+                                 a.known_cost, a.carry, features, a.terminal_credit, a.rule_days,
+                                 day_start_h=a.day_start, lam_run_eur_mwh=lam_run, per_action=a.per_action)
             arms[name] = run_arm(plant, ctl, a.days, cfg.dispatch_dt_s, bar, j * nq)
             fit_log = getattr(ctl, "fit_log", [])
         else:

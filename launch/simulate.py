@@ -97,9 +97,7 @@ def simulate_arm(name: str, cfg: RunConfig, scenario: Scenario, inputs, start_ro
     plant = make_plant(cfg, scenario, inputs, start_row)
     if name == "lmpc":
         from dhn.aggregator.learned_mpc import LearnedMpcController
-        chp = scenario.chp
-        lam_all = thermal_price_eur_mwh(inputs.price_eur_mwh, chp.gas_eur_mwh, chp.eta, chp.phi)
-        ctl = LearnedMpcController.for_inputs(inputs, start_row, chp.max_thermal_kw, lam_all, band_c=cfg.band_c)
+        ctl = LearnedMpcController.for_plant(plant, inputs, band_c=cfg.band_c)
     elif name == "mpc":
         from dhn.aggregator.mpc import MpcController, PeakMpcController
         mpc_class = PeakMpcController if cfg.objective == "peak" else MpcController

@@ -205,12 +205,11 @@ def run_yardsticks(cfg, scenario, inputs, start_row: int, arms: dict, controller
         row.setdefault("bound_cost_eur", None)
         row.setdefault("bound_peak_kw", None)
         sl = slice(d * QUARTERS_PER_DAY, (d + 1) * QUARTERS_PER_DAY)
-        if rule is not None:
-            row["rule_cost_eur"] = float(np.sum(quarter_cost_eur(rule.chp_kw[sl], lam[sl])))
-            if cfg.objective == "peak":
-                row["rule_peak_kw"] = float(np.max(rule.chp_kw[sl]))
-        if lmpc is not None:
-            row["lmpc_cost_eur"] = float(np.sum(quarter_cost_eur(lmpc.chp_kw[sl], lam[sl])))
+        for key, arm in (("rule_cost_eur", rule), ("lmpc_cost_eur", lmpc)):
+            if arm is not None:
+                row[key] = float(np.sum(quarter_cost_eur(arm.chp_kw[sl], lam[sl])))
+        if rule is not None and cfg.objective == "peak":
+            row["rule_peak_kw"] = float(np.max(rule.chp_kw[sl]))
         if mpc is not None and cfg.objective == "peak":
             row["mpc_peak_kw"] = float(np.max(mpc.chp_kw[sl]))
     if cfg.controller != "fqi":

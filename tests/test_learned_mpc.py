@@ -70,8 +70,9 @@ def test_learned_mpc_beats_its_warmup_rule_and_keeps_the_mean_in_band():
     cfg = RunConfig("fqi", "arbitrage", 4, dt.date(2014, 1, 1), out=None)
     inputs, scenario, start_row = prepare(cfg)
     lam = thermal_price_eur_mwh(inputs.price_eur_mwh, scenario.chp.gas_eur_mwh, scenario.chp.eta, scenario.chp.phi)
-    ctl = LearnedMpcController.for_inputs(inputs, start_row, scenario.chp.max_thermal_kw, lam, warmup_days=2)
-    arm = run_arm(Plant(scenario, inputs, start_row), ctl, 4)
+    plant = Plant(scenario, inputs, start_row)
+    ctl = LearnedMpcController.for_plant(plant, inputs, warmup_days=2)
+    arm = run_arm(plant, ctl, 4)
     assert [f["day"] for f in ctl.fit_log] == [1, 2, 3]
     assert ctl.fit_log[-1]["one_step_rmse_c"] < 0.1    # measured 0.036 K
     learned = slice(192, 384)
