@@ -376,15 +376,35 @@ class BoundResult:
 
 def matched_cost_eur(frontier, budget_kh: float) -> float:
     """A lower bound on the least cost with at most `budget_kh` K h outside the band, from a frontier of
-    (mu, K h, cost) points: max over them of cost(mu) + mu (K h(mu) - budget) (weak duality; exact at grid points).
+    (mu, K h, cost) points: max over them of cost(mu) + mu (K h(mu) - budget) (weak duality; exact at grid points),
+    but never above the frontier's own plans at that budget (`frontier_plan_cost_eur`).
 
+    The day-chained solves are not exact minimisers of the window's cost + mu K h (each day credits its
+    end-of-day storage), so a supporting line can lie above a plan the bound itself found: on floor heating the
+    mu = 0.3 line stood 58 EUR above the strict plan, which has fewer K h. A bound is not dearer than its plans.
     A budget below the K h of the frontier's strictest point (the highest comfort price: the strict bound,
     whose K h are those its LP cannot avoid) is held at that point's: an arm that is more comfortable on the
     plant than the strict LP on its own model is compared with the strict bound."""
     frontier = list(frontier)
     strictest_kh = max(frontier)[1]
     budget = max(float(budget_kh), strictest_kh)
-    return max(cost + mu * (kh - budget) for mu, kh, cost in frontier)
+    dual = max(cost + mu * (kh - budget) for mu, kh, cost in frontier)
+    return min(dual, frontier_plan_cost_eur([(kh, cost) for _, kh, cost in frontier], budget))
+
+
+def frontier_plan_cost_eur(points, budget_kh: float) -> float:
+    """The least cost of a plan the frontier holds within `budget_kh` K h: its (K h, cost) points and their
+    mixtures (each building's LP is convex, so a building-wise mixture of two chains is a plan on the model
+    whose cost and K h are at most the mixture's); inf if every point has more K h than the budget."""
+    best = math.inf
+    for kh_a, cost_a in points:
+        if kh_a <= budget_kh:
+            best = min(best, cost_a)
+            for kh_b, cost_b in points:
+                if kh_b > budget_kh:
+                    w = (budget_kh - kh_a) / (kh_b - kh_a)
+                    best = min(best, cost_a + w * (cost_b - cost_a))
+    return best
 
 
 def solve_bound(bld, inputs, start_row: int, days: int, x0: np.ndarray, band_c: tuple[float, float],

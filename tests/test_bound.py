@@ -55,6 +55,17 @@ def test_matched_cost_is_the_weak_dual_and_held_at_the_strict_bound_below_its_ke
     assert B.matched_cost_eur(frontier, 0.0) == pytest.approx(180.0)
 
 
+def test_matched_cost_is_never_dearer_than_a_plan_of_the_frontier():
+    # floor heating's frontier (days 40-80, seed 0): the mu = 0.3 line at 182 K h, 12658 + 0.3 (914 - 182), lies
+    # above the strict plan's 12820 EUR at 139 K h; the bound is then the mixture of the two plans at 182 K h
+    frontier = [(0.1, 8260.0, 11890.0), (0.3, 914.0, 12658.0), (5000.0, 139.0, 12820.0)]
+    mixed = 12820.0 + (182.0 - 139.0) / (914.0 - 139.0) * (12658.0 - 12820.0)
+    assert B.matched_cost_eur(frontier, 182.0) == pytest.approx(mixed)
+    assert B.matched_cost_eur(frontier, 182.0) < 12820.0
+    assert B.frontier_plan_cost_eur([(914.0, 12658.0)], 182.0) == float("inf")
+    assert B.frontier_plan_cost_eur([(139.0, 12820.0), (914.0, 12658.0)], 914.0) == pytest.approx(12658.0)
+
+
 def _plant(n_buildings=2, days=1):
     from dhn.plant_sim.catalog import load_data_and_scenario
     from dhn.plant_sim.plant import Plant
