@@ -40,8 +40,9 @@ e x 0.25 h / POINTS. The strict bound prices them at `STRICT_EUR_PER_KH` (the le
 violation the building physically allows, e.g. when the sun pushes it above the band with the
 heat off, then the least cost). The comfort-matched bound at a budget B of K h: by weak duality,
 for every price mu >= 0, sum_b min(cost_b + mu Kh_b) - mu B is below the least cost at K h <= B,
-so the solutions on a grid of mu give a valid lower envelope, exact at the grid's points
-(`matched_cost_eur`). The same grid is the cost-versus-comfort frontier.
+so the solutions on a grid of mu give a lower envelope, exact at the grid's points. The day-chained
+solves only approximate those minima, so the envelope is also held at or below the grid's own plans and
+their mixtures (`matched_cost_eur`). The same grid is the cost-versus-comfort frontier.
 
 Peak shaving (`peak_bound_kw`): a lower bound on the day's least largest 15-min CHP power. The peak
 couples the buildings, so it is decomposed by duality over weights on the quarters (each building
@@ -369,15 +370,15 @@ class BoundResult:
                 for mu in self.mu_eur_per_kh]
 
     def matched_cost_eur(self, budget_kh: float, days: slice) -> float:
-        """A lower bound on the least cost over `days` with at most `budget_kh` K h outside the band
-        (matched_cost_eur over this bound's frontier)."""
+        """The least cost over `days` with at most `budget_kh` K h outside the band, as this bound's
+        frontier gives it (matched_cost_eur)."""
         return matched_cost_eur(self.frontier(days), budget_kh)
 
 
 def matched_cost_eur(frontier, budget_kh: float) -> float:
-    """A lower bound on the least cost with at most `budget_kh` K h outside the band, from a frontier of
-    (mu, K h, cost) points: max over them of cost(mu) + mu (K h(mu) - budget) (weak duality; exact at grid points),
-    but never above the frontier's own plans at that budget (`frontier_plan_cost_eur`).
+    """The least cost with at most `budget_kh` K h outside the band, from a frontier of (mu, K h, cost)
+    points: max over them of cost(mu) + mu (K h(mu) - budget) (weak duality; exact at grid points), but never
+    above the frontier's own plans at that budget (`frontier_plan_cost_eur`).
 
     The day-chained solves are not exact minimisers of the window's cost + mu K h (each day credits its
     end-of-day storage), so a supporting line can lie above a plan the bound itself found: on floor heating the

@@ -413,7 +413,8 @@ class PriceRankRule(DefaultController):
 
 def _bound_share(run_dir: Path, cost_eur: float, base_eur: float, kh: float) -> dict:
     """The share of the comfort-matched bound's saving over days 40-80, from a finished run's frontier (weak
-    duality over its comfort-price grid, aggregator.bound.matched_cost_eur), and the rule's."""
+    duality over its comfort-price grid, never dearer than the grid's plans: aggregator.bound.matched_cost_eur),
+    and the rule's."""
     s = json.loads((run_dir / "summary.json").read_text())
     b = s["bound"]
     matched = matched_cost_eur([(f["mu_eur_per_kh"], f["kh"], f["cost_eur"]) for f in b["frontier"]], kh)
