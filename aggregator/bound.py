@@ -54,8 +54,10 @@ coupled LP itself, for small plants and the tests.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
@@ -66,6 +68,7 @@ from numba import njit
 from scipy.optimize import linprog
 
 from dhn.aggregator.costs import QUARTER_H
+from dhn.aggregator.coupling import solve_coupled
 from dhn.physics import WATER_CP_J_KG_K
 from dhn.plant_sim.buildings import infiltration_factor, internal_gains_w
 from dhn.substation import open_flow_kg_s
@@ -80,6 +83,9 @@ MU_GRID_EUR_PER_KH = (0.01, 0.03, 0.1, 0.3)
 """Comfort prices of the frontier (EUR per K h outside the band); with the strict one on top. A kelvin-hour
 is worth little to the bound (issue 15: 0.1 K more band on each side, 240 K h a day over 100 buildings,
 saves about 5.8 EUR, 0.02 EUR per K h); on a 7-day 100-building run 0.5 EUR/K h already bought only 5 K h."""
+CAP_TOL_EUR = 0.5
+"""A capped day's column generation stops when its plan is within this of the Lagrangian bound; the gap left
+is taken off the day's cost (BoundResult.day_cost_eur)."""
 AIR, ENV, HEAT = 0, 1, 2
 
 
@@ -245,10 +251,11 @@ class _DaySolver:
         for key, value in (("presolve", "off"), ("threads", 1), ("solver", "simplex")):
             self.h.setOptionValue(key, value)
 
-    def solve(self, cost: np.ndarray, a: np.ndarray, row_lo: np.ndarray, row_hi: np.ndarray,
-              slack_rows: int = 0) -> np.ndarray | None:
-        """min cost . x over x >= 0 with row_lo <= [a, I, -I] x <= row_hi, the identities over the first
-        `slack_rows` rows (cost holds a's columns, then the 2 slack_rows slack columns); None unless optimal."""
+    def load(self, cost: np.ndarray, a: np.ndarray, row_lo: np.ndarray, row_hi: np.ndarray,
+             slack_rows: int = 0, col_hi: np.ndarray | None = None) -> np.ndarray | None:
+        """Load min cost . x over x >= 0 with row_lo <= [a, I, -I] x <= row_hi, the identities over the first
+        `slack_rows` rows (cost holds a's columns, then the 2 slack_rows slack columns), and solve it; the
+        solution, None unless optimal. `col_hi`: upper bounds on a's columns (default none)."""
         n_row = a.shape[0]
         start, index, value = _colwise(a)
         if slack_rows:
@@ -258,12 +265,26 @@ class _DaySolver:
             value = np.r_[value, np.ones(slack_rows), -np.ones(slack_rows)]
         n_col = start.size - 1
         inf = highspy.kHighsInf
+        upper = np.full(n_col, inf)
+        if col_hi is not None:
+            upper[:a.shape[1]] = col_hi
         status = self.h.passModel(n_col, n_row, value.size, 1, 1, 0.0, np.ascontiguousarray(cost, dtype=float),
-                                  np.zeros(n_col), np.full(n_col, inf), np.where(np.isfinite(row_lo), row_lo, -inf),
+                                  np.zeros(n_col), upper, np.where(np.isfinite(row_lo), row_lo, -inf),
                                   np.where(np.isfinite(row_hi), row_hi, inf), start, index, value,
                                   np.zeros(n_col, np.int32))      # column-wise (1), minimise (1), continuous
         if status == highspy.HighsStatus.kError:
             raise ValueError(f"HiGHS refused a {n_row} x {n_col} building-day LP")
+        return self._run()
+
+    solve = load
+
+    def resolve(self, cost: np.ndarray) -> np.ndarray | None:
+        """The loaded LP again with new costs on its first len(cost) columns, from the last basis."""
+        n = cost.size
+        self.h.changeColsCost(n, np.arange(n, dtype=np.int32), np.ascontiguousarray(cost, dtype=float))
+        return self._run()
+
+    def _run(self) -> np.ndarray | None:
         self.h.run()
         if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
@@ -290,15 +311,9 @@ def heat_limit_rows(d: DayLp) -> tuple[np.ndarray, np.ndarray]:
     return lim_a, lim_b
 
 
-def solve_day(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu_eur_per_kh: float | None,
-              end_weights: np.ndarray | None = None, end_min_j: float | None = None,
-              end_value_eur_per_j: float = 0.0):
-    """One building-day's LP (module doc). mu None: the band held hard (no slack). `end_min_j`: stored heat
-    (end_weights . x_end) at least this; `end_value_eur_per_j`: that stored heat credited at this price.
-    Returns (Q (n,) kW, K h outside the band per quarter (n,), end states (3,)) or None when infeasible.
-
-    Rows: the air at every checked instant in [lo, hi] (one ranged row each; with a comfort price, two
-    slack columns per row, warming and cooling, priced mu per K h), the heat limit, the end condition."""
+def day_lp(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu_eur_per_kh: float | None,
+           end_weights: np.ndarray | None = None, end_min_j: float | None = None, end_value_eur_per_j: float = 0.0):
+    """The building-day LP of `solve_day` as (cost, a, row_lo, row_hi, slack rows) for `_DaySolver.load`."""
     n, P = d.n, d.points
     lo, hi = band_c
     lim_a, lim_b = heat_limit_rows(d)
@@ -309,23 +324,114 @@ def solve_day(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu
         rows.append((end_weights @ d.e_gain)[None, :])
         row_lo.append(np.array([end_min_j - end_weights @ d.e_free]))
         row_hi.append(np.array([np.inf]))
-    a = np.vstack(rows)
     c = np.asarray(lam_eur_mwh, float) / 1000.0 * QUARTER_H
     if end_value_eur_per_j and end_weights is not None:
         c = c - end_value_eur_per_j * (end_weights @ d.e_gain)
     m = 0 if mu_eur_per_kh is None else n * P
     if m:
         c = np.r_[c, np.full(2 * m, mu_eur_per_kh * QUARTER_H / P)]
-    x = _solver().solve(c, a, np.concatenate(row_lo), np.concatenate(row_hi), slack_rows=m)
+    return c, np.vstack(rows), np.concatenate(row_lo), np.concatenate(row_hi), m
+
+
+def day_outcome(d: DayLp, band_c: tuple[float, float], q: np.ndarray):
+    """(Q (n,) kW, K h outside the band per quarter (n,), end states (3,)) of the heat schedule q."""
+    q = np.maximum(np.asarray(q, float), 0.0)
+    lo, hi = band_c
+    air = d.t_free + d.t_gain @ q
+    outside = np.maximum(lo - air, 0.0) + np.maximum(air - hi, 0.0)
+    kh = outside.reshape(d.n, d.points).sum(axis=1) * QUARTER_H / d.points
+    return q, kh, d.e_free + d.e_gain @ q
+
+
+def solve_day(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu_eur_per_kh: float | None,
+              end_weights: np.ndarray | None = None, end_min_j: float | None = None,
+              end_value_eur_per_j: float = 0.0):
+    """One building-day's LP (module doc). mu None: the band held hard (no slack). `end_min_j`: stored heat
+    (end_weights . x_end) at least this; `end_value_eur_per_j`: that stored heat credited at this price.
+    Returns (Q (n,) kW, K h outside the band per quarter (n,), end states (3,)) or None when infeasible.
+
+    Rows: the air at every checked instant in [lo, hi] (one ranged row each; with a comfort price, two
+    slack columns per row, warming and cooling, priced mu per K h), the heat limit, the end condition."""
+    c, a, row_lo, row_hi, m = day_lp(d, band_c, lam_eur_mwh, mu_eur_per_kh, end_weights, end_min_j,
+                                     end_value_eur_per_j)
+    x = _solver().solve(c, a, row_lo, row_hi, slack_rows=m)
     if x is None:
         return None
-    q = np.maximum(x[:n], 0.0)
-    kh = np.zeros(n)
-    if m:
-        air = d.t_free + d.t_gain @ q
-        outside = np.maximum(lo - air, 0.0) + np.maximum(air - hi, 0.0)
-        kh = outside.reshape(n, P).sum(axis=1) * QUARTER_H / P
-    return q, kh, d.e_free + d.e_gain @ q
+    q, kh, x_end = day_outcome(d, band_c, x[:d.n])
+    return q, (kh if m else np.zeros(d.n)), x_end
+
+
+_POOL = threading.local()
+_EXECUTOR: list[ThreadPoolExecutor] = []
+THREADS = min(4, os.cpu_count() or 1)
+"""Threads over the buildings of a day (HiGHS releases the GIL; each building has its own instance)."""
+
+
+def _map(fn, items) -> list:
+    """fn over items on the module's threads, in order (one thread: a plain loop)."""
+    if THREADS <= 1:
+        return [fn(i) for i in items]
+    if not _EXECUTOR:
+        _EXECUTOR.append(ThreadPoolExecutor(THREADS, thread_name_prefix="bound"))
+    return list(_EXECUTOR[0].map(fn, items))
+
+
+def _solver_pool(n: int) -> list[_DaySolver]:
+    """n HiGHS instances of the calling thread, one per building of a capped day (each keeps its LP and
+    basis; the pricing threads use them one building at a time)."""
+    pool = getattr(_POOL, "s", [])
+    pool.extend(_DaySolver() for _ in range(n - len(pool)))
+    _POOL.s = pool
+    return pool[:n]
+
+
+def capped_day(days_lp: list[DayLp], band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu_eur_per_kh: float,
+               end_weights: list[np.ndarray], end_value_eur_per_j: float, cap_kw: np.ndarray,
+               first: list[np.ndarray | None], share: np.ndarray, tol_eur: float = CAP_TOL_EUR, max_iter: int = 80,
+               nu0: np.ndarray | None = None):
+    """One day of every building with their summed heat held under the CHP's cap (sum_b Q_b,t <= cap_t), by
+    column generation (aggregator.coupling): each building prices the cap's duals into its own LP (at the
+    comfort price mu; warm-started HiGHS, the buildings on parallel threads). `first`: each building's plan
+    without the cap (or None); `share` (buildings,), summing to 1: the start plans hold building b under
+    share_b cap_t, a plan within the cap (e.g. its design heat's share); `nu0`: cap prices (EUR per kW and
+    quarter) to start from, e.g. the last day's.
+    Returns (Q (buildings, n), K h (buildings, n), end states (3, buildings), CoupledResult)."""
+    n = days_lp[0].n
+    lps = [day_lp(d, band_c, lam_eur_mwh, mu_eur_per_kh, w, None, end_value_eur_per_j)
+           for d, w in zip(days_lp, end_weights)]
+    pool = _solver_pool(len(days_lp))
+    cost_heat = [lp[0][:n] for lp in lps]
+
+    def plan(i: int, q: np.ndarray) -> tuple[float, np.ndarray]:
+        q, kh, _ = day_outcome(days_lp[i], band_c, q)
+        return float(cost_heat[i] @ q) + mu_eur_per_kh * float(kh.sum()), q
+
+    def load(i: int):
+        x = pool[i].load(*lps[i][:4], slack_rows=lps[i][4], col_hi=share[i] * np.asarray(cap_kw, float))
+        fair = [plan(i, x[:n])] if x is not None else []
+        pool[i].load(*lps[i][:4], slack_rows=lps[i][4])
+        return [plan(i, np.zeros(n))] + fair + ([plan(i, first[i])] if first[i] is not None else [])
+
+    initial = _map(load, range(len(days_lp)))
+
+    def price_one(i: int, nu: np.ndarray) -> tuple[float, np.ndarray]:
+        x = pool[i].resolve(cost_heat[i] + nu)
+        return plan(i, x[:n]) if x is not None else initial[i][0]
+
+    def price(nu: np.ndarray) -> list[tuple[float, np.ndarray]]:
+        return _map(lambda i: price_one(i, nu), range(len(days_lp)))
+
+    if nu0 is not None:
+        for i, pl in enumerate(price(np.asarray(nu0, float))):
+            initial[i].append(pl)
+
+    res = solve_coupled(initial, price, np.asarray(cap_kw, float), tol_eur, max_iter)
+    if res is None:
+        raise ValueError("capped_day: no mixture of plans holds the CHP cap (the zero-heat plans should)")
+    outs = [day_outcome(d, band_c, sum(w * u for w, (_, u) in zip(res.weights[i], res.plans[i])))
+            for i, d in enumerate(days_lp)]
+    return (np.stack([o[0] for o in outs]), np.stack([o[1] for o in outs]),
+            np.stack([o[2] for o in outs], axis=1), res)
 
 
 @dataclass
@@ -345,6 +451,10 @@ class BoundResult:
     infeasible: int = 0                         # building-days without any solution (heat left at 0)
     cap_violations: dict[float, int] = field(default_factory=dict)
     midnight_states: np.ndarray | None = None   # (days + 1, 3, buildings) of the strict chain
+    capped_days: int = 0                        # days (of every comfort price) solved with the CHP cap held
+    cap_iterations: int = 0                     # their column-generation rounds
+    cap_gap_eur: float = 0.0                    # their summed gap between plan and Lagrangian bound
+    day_gap_eur: dict[float, np.ndarray] = field(default_factory=dict)   # per price, per day: that gap
 
     def chp_kw(self, mu: float) -> np.ndarray:
         """CHP thermal power of the bound at price mu: the buildings' heat plus the loss, kW."""
@@ -358,8 +468,12 @@ class BoundResult:
         return a[: a.size // QUARTERS_PER_DAY * QUARTERS_PER_DAY].reshape(-1, QUARTERS_PER_DAY).sum(axis=1)
 
     def day_cost_eur(self, mu: float | None = None) -> np.ndarray:
+        """Each day's cost at price mu: its plan's heat and loss priced, less the gap between that plan and
+        the Lagrangian bound on the days the CHP cap was held (so the cost is never above the day's optimum)."""
         mu = self.strict if mu is None else mu
-        return self._per_day(self.chp_kw(mu) / 1000.0 * self.lam_eur_mwh * QUARTER_H)
+        cost = self._per_day(self.chp_kw(mu) / 1000.0 * self.lam_eur_mwh * QUARTER_H)
+        gap = self.day_gap_eur.get(mu)
+        return cost if gap is None else cost - gap[:cost.size]
 
     def day_kh(self, mu: float | None = None) -> np.ndarray:
         return self._per_day(self.kh[self.strict if mu is None else mu])
@@ -417,7 +531,9 @@ def solve_bound(bld, inputs, start_row: int, days: int, x0: np.ndarray, band_c: 
 
     x0: (3, buildings) air, envelope and heating temperatures at the start. Each building-day starts where
     the building's previous day ended (at the same comfort price) and credits its stored heat at the end at
-    the next day's mean heat price (the price it would be bought back at). lam_eur_mwh, loss_kw: (days x 96,)."""
+    the next day's mean heat price (the price it would be bought back at). A day whose buildings' heat,
+    each solved alone, passes the CHP's cap P_max - L_t in some quarter is solved again with the cap held
+    (`capped_day`). lam_eur_mwh, loss_kw: (days x 96,). `progress(k)`: the work done, in buildings (of nb)."""
     t0 = time.perf_counter()
     nb = bld.n
     nq = days * QUARTERS_PER_DAY
@@ -425,47 +541,81 @@ def solve_bound(bld, inputs, start_row: int, days: int, x0: np.ndarray, band_c: 
     mus = sorted({float(m) for m in mu_grid if m < strict} | ({strict} if with_strict else set()))
     heat = {m: np.zeros(nq) for m in mus}
     kh = {m: np.zeros(nq) for m in mus}
+    gap = {m: np.zeros(days) for m in mus}
     per_b = np.zeros((nq, nb))
     midnight = np.zeros((days + 1, 3, nb))
     lam_all = np.asarray(lam_eur_mwh, float)
+    loss_all = np.asarray(loss_kw, float)
     day_mean = lam_all.reshape(days, QUARTERS_PER_DAY).mean(axis=1)
     end_value = np.r_[day_mean[1:], day_mean[-1:]] / 1000.0 / 3.6e6          # EUR per J of stored heat
-    infeasible = solves = 0
-    for i in range(nb):
-        qm = quarter_models(bld, i, inputs, start_row, nq, dt_s, supply_c, radiant_frac=radiant_frac)
-        wts = stored_heat_weights(bld, i)
-        for m in mus:
-            x = np.asarray(x0[:, i], float)
-            for d in range(days):
-                if m == strict:
-                    midnight[d, :, i] = x
-                sl = slice(d * QUARTERS_PER_DAY, (d + 1) * QUARTERS_PER_DAY)
-                dl = condense(qm, sl.start, QUARTERS_PER_DAY, x)
-                lam = lam_all[sl]
-                out = None
-                if m == strict:
-                    out = solve_day(dl, band_c, lam, None, wts, None, end_value[d])
-                    solves += 1
-                if out is None:
-                    out = solve_day(dl, band_c, lam, m, wts, None, end_value[d])
-                    solves += 1
-                if out is None:
-                    infeasible += 1
-                    x = dl.e_free.copy()
-                    continue
-                q, k, x = out
-                heat[m][sl] += q
-                kh[m][sl] += k
-                if m == strict:
-                    per_b[sl, i] = q
+    qms = [quarter_models(bld, i, inputs, start_row, nq, dt_s, supply_c, radiant_frac=radiant_frac)
+           for i in range(nb)]
+    wts = [stored_heat_weights(bld, i) for i in range(nb)]
+    stats = SimpleNamespace(infeasible=0, solves=0, capped=0, iterations=0, gap=0.0, nu={},
+                            share=np.asarray(bld.design_heat_kw, float) / float(np.sum(bld.design_heat_kw)))
+    for k, m in enumerate(mus):
+        x = np.asarray(x0, float).copy()
+        for d in range(days):
             if m == strict:
-                midnight[days, :, i] = x
-        if progress is not None:
-            progress(i + 1)
-    res = BoundResult(mus, heat, kh, per_b, np.asarray(loss_kw, float), lam_all,
-                      time.perf_counter() - t0, solves, 0, infeasible, midnight_states=midnight)
+                midnight[d] = x
+            sl = slice(d * QUARTERS_PER_DAY, (d + 1) * QUARTERS_PER_DAY)
+            q, k_h, x = _bound_day(qms, wts, x, sl, band_c, lam_all[sl], m, m == strict, end_value[d],
+                                   p_max_kw - loss_all[sl], stats)
+            gap[m][d] = stats.last_gap
+            heat[m][sl] = q.sum(axis=0)
+            kh[m][sl] = k_h.sum(axis=0)
+            if m == strict:
+                per_b[sl] = q.T
+            if progress is not None:
+                progress(nb * (k * days + d + 1) / (len(mus) * days))
+        if m == strict:
+            midnight[days] = x
+    res = BoundResult(mus, heat, kh, per_b, loss_all, lam_all, time.perf_counter() - t0, stats.solves, 0,
+                      stats.infeasible, midnight_states=midnight, capped_days=stats.capped,
+                      cap_iterations=stats.iterations, cap_gap_eur=stats.gap, day_gap_eur=gap)
     res.cap_violations = {m: int(np.sum(res.chp_kw(m) > p_max_kw * (1 + 1e-6))) for m in mus}
     return res
+
+
+def _bound_day(qms, wts, x: np.ndarray, sl: slice, band_c, lam: np.ndarray, mu: float, hard_first: bool,
+               end_value: float, cap_kw: np.ndarray, stats):
+    """Every building's day from its states x (3, buildings): each alone (the band held hard first when
+    `hard_first`), then with the CHP cap held if their sum passes it. Returns (Q, K h) (buildings, 96) and
+    the end states (3, buildings); `stats` counts solves, infeasible building-days and capped days."""
+    nb = len(qms)
+    stats.last_gap = 0.0
+    dls = [condense(qms[i], sl.start, QUARTERS_PER_DAY, x[:, i]) for i in range(nb)]
+    q = np.zeros((nb, QUARTERS_PER_DAY))
+    k_h = np.zeros((nb, QUARTERS_PER_DAY))
+    x_end = np.zeros_like(x)
+    def alone(i: int):
+        """(building i's day alone or None, its LP solves)."""
+        out = solve_day(dls[i], band_c, lam, None, wts[i], None, end_value) if hard_first else None
+        if out is not None:
+            return out, 1
+        return solve_day(dls[i], band_c, lam, mu, wts[i], None, end_value), 1 + int(hard_first)
+
+    first = []
+    for i, (out, n_solves) in enumerate(_map(alone, range(nb))):
+        stats.solves += n_solves
+        if out is None:
+            stats.infeasible += 1
+            x_end[:, i] = dls[i].e_free
+            first.append(None)
+            continue
+        q[i], k_h[i], x_end[:, i] = out
+        first.append(q[i].copy())
+    if np.all(q.sum(axis=0) <= cap_kw + 1e-6 * max(float(np.max(cap_kw)), 1.0)):
+        return q, k_h, x_end
+    q, k_h, x_end, res = capped_day(dls, band_c, lam, mu, wts, end_value, cap_kw, first, stats.share,
+                                    nu0=stats.nu.get(mu))
+    stats.solves += (res.iterations + 2 + int(mu in stats.nu)) * nb     # the loads, the start prices, the rounds
+    stats.nu[mu] = res.nu
+    stats.capped += 1
+    stats.iterations += res.iterations
+    stats.last_gap = max(res.upper - res.lower, 0.0)
+    stats.gap += stats.last_gap
+    return q, k_h, x_end
 
 
 def peak_bound_exact_kw(bld, inputs, row0: int, x0: np.ndarray, band_c: tuple[float, float], loss_kw: np.ndarray,

@@ -84,10 +84,15 @@ def arbitrage_bound(plant, inputs, start_row: int, days: int, band_c, lam: np.nd
         res.kh[mu] = res.kh[res.strict].copy()
         res.heat_kw[mu][sl] = win.heat_kw[mu]
         res.kh[mu][sl] = win.kh[mu]
+        res.day_gap_eur[mu] = res.day_gap_eur[res.strict].copy()
+        res.day_gap_eur[mu][w] = win.day_gap_eur[mu]
     res.mu_eur_per_kh = sorted(res.heat_kw)
     res.solve_s += win.solve_s
     res.solves += win.solves
     res.infeasible += win.infeasible
+    res.capped_days += win.capped_days
+    res.cap_iterations += win.cap_iterations
+    res.cap_gap_eur += win.cap_gap_eur
     res.cap_violations.update(win.cap_violations)
     return res
 
@@ -267,6 +272,7 @@ def run_yardsticks(cfg, scenario, inputs, start_row: int, arms: dict, controller
                    "day's mean heat price",
         "infeasible_building_days": res.infeasible,
         "cap_violation_quarters": {str(k): v for k, v in res.cap_violations.items()},
+        "cap_held_days": res.capped_days, "cap_rounds": res.cap_iterations, "cap_gap_eur": res.cap_gap_eur,
         "strict_eur_per_kh": res.strict, "arms": table,
         "frontier": [{"mu_eur_per_kh": mu, "kh": kh, "cost_eur": c} for mu, kh, c in res.frontier(w)],
     }

@@ -224,6 +224,58 @@ def test_the_bound_phase_shows_its_progress(capsys):
     res = arbitrage_bound(plant, inputs, row, 2, (19.5, 20.5), np.asarray(lam), [arm], progress=True)
     err = capsys.readouterr().err
     assert "bound 2 buildings x 2 days" in err and "100.0%" in err and "ETA" in err
-    assert res.solves == 2 * 2 * (1 + len(B.MU_GRID_EUR_PER_KH))     # strict, then the grid over both days
+    # strict, then the grid over both days; then each round of the days that pass the CHP cap (22 kW here)
+    assert res.solves >= 2 * 2 * (1 + len(B.MU_GRID_EUR_PER_KH)) + 2 * res.cap_iterations
+    assert res.capped_days > 0 and max(res.cap_violations.values()) == 0
     arbitrage_bound(plant, inputs, row, 2, (19.5, 20.5), np.asarray(lam), [arm])
     assert capsys.readouterr().err == ""
+
+
+def _coupled_linprog_day(days, band, lam, mu, ws, value, cap):
+    """Every building's day LP written out for linprog in one LP, with the cap sum_b Q_b,t <= cap_t."""
+    import scipy.sparse as sp
+    from scipy.optimize import linprog
+    blocks, rhs, costs = [], [], []
+    for d, w in zip(days, ws):
+        n, P = d.n, d.points
+        m = n * P
+        h_prev_free = np.r_[d.x0[2], d.h_free[:-1]]
+        h_prev_gain = np.vstack([np.zeros((1, n)), d.h_gain[:-1]])
+        lim_a = np.eye(n) + 0.5 * d.g_kw_k[:, None] * (h_prev_gain + d.h_gain)
+        e = np.vstack([-np.eye(m), -np.eye(m), np.zeros((n, m))])
+        blocks.append(sp.csr_matrix(np.hstack([np.vstack([d.t_gain, -d.t_gain, lim_a]), e])))
+        rhs.append(np.r_[band[1] - d.t_free, d.t_free - band[0], d.g_kw_k * (d.supply_c - 0.5 * (h_prev_free + d.h_free))])
+        costs.append(np.r_[lam / 4000.0 - value * (w @ d.e_gain), np.full(m, mu * 0.25 / P)])
+    n, width = days[0].n, costs[0].size
+    cap_rows = sp.hstack([sp.hstack([sp.eye(n), sp.csr_matrix((n, width - n))]) for _ in days])
+    a = sp.vstack([sp.block_diag(blocks), cap_rows], format="csr")
+    res = linprog(np.concatenate(costs), A_ub=a, b_ub=np.concatenate(rhs + [cap]), bounds=(0.0, None), method="highs")
+    assert res.status == 0
+    return res.fun
+
+
+def test_the_capped_day_has_the_coupled_lps_optimum():
+    """With a CHP cap that binds, the column generation over the buildings' own LPs reaches the optimum of the
+    one LP over all buildings with the cap as rows, and its heat keeps under the cap."""
+    plant, inputs, sc, row = _plant(n_buildings=3)
+    x0 = np.stack([plant.air_c, plant.envelope_c, plant.heating_c])
+    lam = thermal_price_eur_mwh(inputs.price_eur_mwh[row:row + 96], sc.chp.gas_eur_mwh, sc.chp.eta, sc.chp.phi)
+    value = float(lam.mean()) / 1000.0 / 3.6e6
+    band, mu = (19.5, 20.5), B.STRICT_EUR_PER_KH
+    days = [B.condense(B.quarter_models(plant.b, i, inputs, row, 96, plant.dt_s, sc.chp.supply_temp_c), 0, 96,
+                       x0[:, i]) for i in range(3)]
+    ws = [B.stored_heat_weights(plant.b, i) for i in range(3)]
+    alone = [B.solve_day(d, band, lam, None, w, None, value)[0] for d, w in zip(days, ws)]
+    cap = np.full(96, 0.7 * float(np.max(np.sum(alone, axis=0))))
+    assert np.sum(alone, axis=0).max() > cap[0] * 1.4                  # the cap binds
+    share = np.full(3, 1.0 / 3.0)
+    q, kh, x_end, res = B.capped_day(days, band, lam, mu, ws, value, cap, alone, share, tol_eur=1e-7,
+                                     max_iter=300)
+    assert np.all(q.sum(axis=0) <= cap + 1e-6)
+    ours = sum(float(lam @ q[i]) / 4000.0 - value * float(ws[i] @ (x_end[:, i] - d.e_free)) + mu * float(kh[i].sum())
+               for i, d in enumerate(days))
+    exact = _coupled_linprog_day(days, band, lam, mu, ws, value, cap)
+    assert res.lower <= exact + 1e-6 and res.upper >= exact - 1e-6
+    assert ours == pytest.approx(exact, rel=1e-6, abs=1e-6) and res.iterations < 300
+    free = sum(float(lam @ a) / 4000.0 - value * float(w @ (d.e_gain @ a)) for a, d, w in zip(alone, days, ws))
+    assert ours > free + 1e-3                                          # holding the cap costs something
