@@ -14,8 +14,11 @@ air temperature is checked at `POINTS` instants of every quarter (affine in x_t,
 Limits. 0 <= Q_t <= g_t (T_s - T_h), the heat the substation passes with its valve open:
 g_t = m c_p (1 - exp(-UA_hx / (m c_p))) at the open-valve flow m of row t and the CHP supply
 temperature T_s, T_h taken as the mean of the quarter's two end values (linear in the states).
-The CHP cap couples the buildings: sum_b Q_b,t + L_t <= P_max. It hardly binds (issue 15), so the
-LP is solved per building and the cap is checked afterwards (`BoundResult.cap_violations`).
+The CHP cap couples the buildings: sum_b Q_b,t + L_t <= P_max. Each building-day is solved alone first;
+a day whose sum passes the cap in some quarter is solved again with the cap held (`capped_day`: column
+generation over the buildings' own LPs, aggregator.coupling), and what is left of the gap between its plan
+and the Lagrangian bound (at most `CAP_TOL_EUR`) is taken off the day's cost. On radiators the cap binds
+on few days; with floor heating the buildings alone would draw up to 2.4 MW in the cheapest quarters.
 
 Pipe losses: the documented approximation is an additive loss L_t per quarter, the least loss any
 arm of the run measured in that quarter (launch.yardsticks.least_loss_kw; the supply temperature is
