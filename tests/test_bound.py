@@ -244,7 +244,8 @@ def _coupled_linprog_day(days, band, lam, mu, ws, value, cap):
         lim_a = np.eye(n) + 0.5 * d.g_kw_k[:, None] * (h_prev_gain + d.h_gain)
         e = np.vstack([-np.eye(m), -np.eye(m), np.zeros((n, m))])
         blocks.append(sp.csr_matrix(np.hstack([np.vstack([d.t_gain, -d.t_gain, lim_a]), e])))
-        rhs.append(np.r_[band[1] - d.t_free, d.t_free - band[0], d.g_kw_k * (d.supply_c - 0.5 * (h_prev_free + d.h_free))])
+        lim_b = d.g_kw_k * (d.supply_c - 0.5 * (h_prev_free + d.h_free))
+        rhs.append(np.r_[band[1] - d.t_free, d.t_free - band[0], lim_b])
         costs.append(np.r_[lam / 4000.0 - value * (w @ d.e_gain), np.full(m, mu * 0.25 / P)])
     n, width = days[0].n, costs[0].size
     cap_rows = sp.hstack([sp.hstack([sp.eye(n), sp.csr_matrix((n, width - n))]) for _ in days])
