@@ -245,14 +245,20 @@ def _colwise(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 class _DaySolver:
-    """A reused HiGHS instance (dual simplex, one thread, no presolve: on these 96-column LPs HiGHS's own
-    threads and presolve cost more than they save, and scipy's linprog wrapper took as long as the solve)."""
+    """A reused HiGHS instance (one thread, no presolve: on these 96-column LPs HiGHS's own threads and
+    presolve cost more than they save, and scipy's linprog wrapper took as long as the solve). Each load
+    starts from the basis of the instance's last LP of the same size (a building's previous day: the same
+    rows and columns, most of them active the same way); dual simplex throughout (primal simplex after a change
+    of costs was no faster here and left the column generation's Lagrangian bound 3e-4 EUR above the coupled
+    optimum on the 3-building test)."""
 
     def __init__(self):
         self.h = highspy.Highs()
         self.h.silent()
-        for key, value in (("presolve", "off"), ("threads", 1), ("solver", "simplex")):
+        for key, value in (("presolve", "off"), ("threads", 1), ("solver", "simplex"), ("simplex_strategy", 1)):
             self.h.setOptionValue(key, value)
+        self.n_heat = 0
+        self._basis: dict[tuple[int, int], object] = {}
 
     def load(self, cost: np.ndarray, a: np.ndarray, row_lo: np.ndarray, row_hi: np.ndarray,
              slack_rows: int = 0, col_hi: np.ndarray | None = None) -> np.ndarray | None:
@@ -271,13 +277,20 @@ class _DaySolver:
         upper = np.full(n_col, inf)
         if col_hi is not None:
             upper[:a.shape[1]] = col_hi
+        self.n_heat = a.shape[1]
         status = self.h.passModel(n_col, n_row, value.size, 1, 1, 0.0, np.ascontiguousarray(cost, dtype=float),
                                   np.zeros(n_col), upper, np.where(np.isfinite(row_lo), row_lo, -inf),
                                   np.where(np.isfinite(row_hi), row_hi, inf), start, index, value,
                                   np.zeros(n_col, np.int32))      # column-wise (1), minimise (1), continuous
         if status == highspy.HighsStatus.kError:
             raise ValueError(f"HiGHS refused a {n_row} x {n_col} building-day LP")
-        return self._run()
+        shape = (n_col, n_row)
+        if shape in self._basis:
+            self.h.setBasis(self._basis[shape])
+        x = self._run()
+        if x is not None:
+            self._basis[shape] = self.h.getBasis()
+        return x
 
     solve = load
 
@@ -286,6 +299,14 @@ class _DaySolver:
         n = cost.size
         self.h.changeColsCost(n, np.arange(n, dtype=np.int32), np.ascontiguousarray(cost, dtype=float))
         return self._run()
+
+    def set_col_hi(self, col_hi: np.ndarray | None, run: bool = True) -> np.ndarray | None:
+        """Upper bounds col_hi (None: none) on the loaded LP's heat columns; with `run`, solved again from the
+        last basis (else None)."""
+        n = self.n_heat
+        hi = np.full(n, highspy.kHighsInf) if col_hi is None else np.ascontiguousarray(col_hi, dtype=float)
+        self.h.changeColsBounds(n, np.arange(n, dtype=np.int32), np.zeros(n), hi)
+        return self._run() if run else None
 
     def _run(self) -> np.ndarray | None:
         self.h.run()
@@ -348,16 +369,17 @@ def day_outcome(d: DayLp, band_c: tuple[float, float], q: np.ndarray):
 
 def solve_day(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu_eur_per_kh: float | None,
               end_weights: np.ndarray | None = None, end_min_j: float | None = None,
-              end_value_eur_per_j: float = 0.0):
+              end_value_eur_per_j: float = 0.0, solver: _DaySolver | None = None):
     """One building-day's LP (module doc). mu None: the band held hard (no slack). `end_min_j`: stored heat
     (end_weights . x_end) at least this; `end_value_eur_per_j`: that stored heat credited at this price.
     Returns (Q (n,) kW, K h outside the band per quarter (n,), end states (3,)) or None when infeasible.
 
     Rows: the air at every checked instant in [lo, hi] (one ranged row each; with a comfort price, two
-    slack columns per row, warming and cooling, priced mu per K h), the heat limit, the end condition."""
+    slack columns per row, warming and cooling, priced mu per K h), the heat limit, the end condition.
+    `solver`: the HiGHS instance to load it in (default: the calling thread's)."""
     c, a, row_lo, row_hi, m = day_lp(d, band_c, lam_eur_mwh, mu_eur_per_kh, end_weights, end_min_j,
                                      end_value_eur_per_j)
-    x = _solver().solve(c, a, row_lo, row_hi, slack_rows=m)
+    x = (solver or _solver()).load(c, a, row_lo, row_hi, slack_rows=m)
     if x is None:
         return None
     q, kh, x_end = day_outcome(d, band_c, x[:d.n])
@@ -391,18 +413,21 @@ def _solver_pool(n: int) -> list[_DaySolver]:
 def capped_day(days_lp: list[DayLp], band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu_eur_per_kh: float,
                end_weights: list[np.ndarray], end_value_eur_per_j: float, cap_kw: np.ndarray,
                first: list[np.ndarray | None], share: np.ndarray, tol_eur: float = CAP_TOL_EUR, max_iter: int = 80,
-               nu0: np.ndarray | None = None):
+               nu0: np.ndarray | None = None, solvers: list[_DaySolver] | None = None,
+               loaded: list[bool] | None = None):
     """One day of every building with their summed heat held under the CHP's cap (sum_b Q_b,t <= cap_t), by
     column generation (aggregator.coupling): each building prices the cap's duals into its own LP (at the
     comfort price mu; warm-started HiGHS, the buildings on parallel threads). `first`: each building's plan
     without the cap (or None); `share` (buildings,), summing to 1: the start plans hold building b under
     share_b cap_t, a plan within the cap (e.g. its design heat's share); `nu0`: cap prices (EUR per kW and
-    quarter) to start from, e.g. the last day's.
+    quarter) to start from, e.g. the last day's. `solvers`: one HiGHS instance per building (default: the
+    calling thread's pool); `loaded[b]`: solvers[b] holds building b's LP of this day and price (its plan alone).
     Returns (Q (buildings, n), K h (buildings, n), end states (3, buildings), CoupledResult)."""
     n = days_lp[0].n
     lps = [day_lp(d, band_c, lam_eur_mwh, mu_eur_per_kh, w, None, end_value_eur_per_j)
            for d, w in zip(days_lp, end_weights)]
-    pool = _solver_pool(len(days_lp))
+    pool = solvers if solvers is not None else _solver_pool(len(days_lp))
+    loaded = loaded if loaded is not None else [False] * len(days_lp)
     cost_heat = [lp[0][:n] for lp in lps]
 
     def plan(i: int, q: np.ndarray) -> tuple[float, np.ndarray]:
@@ -410,9 +435,14 @@ def capped_day(days_lp: list[DayLp], band_c: tuple[float, float], lam_eur_mwh: n
         return float(cost_heat[i] @ q) + mu_eur_per_kh * float(kh.sum()), q
 
     def load(i: int):
-        x = pool[i].load(*lps[i][:4], slack_rows=lps[i][4], col_hi=share[i] * np.asarray(cap_kw, float))
+        """Building i's start plans: none, its share of the cap (the LP left loaded, the bound then lifted)."""
+        fair_hi = share[i] * np.asarray(cap_kw, float)
+        if loaded[i]:
+            x = pool[i].set_col_hi(fair_hi)
+        else:
+            x = pool[i].load(*lps[i][:4], slack_rows=lps[i][4], col_hi=fair_hi)
+        pool[i].set_col_hi(None, run=False)
         fair = [plan(i, x[:n])] if x is not None else []
-        pool[i].load(*lps[i][:4], slack_rows=lps[i][4])
         return [plan(i, np.zeros(n))] + fair + ([plan(i, first[i])] if first[i] is not None else [])
 
     initial = _map(load, range(len(days_lp)))
@@ -555,7 +585,8 @@ def solve_bound(bld, inputs, start_row: int, days: int, x0: np.ndarray, band_c: 
            for i in range(nb)]
     wts = [stored_heat_weights(bld, i) for i in range(nb)]
     stats = SimpleNamespace(infeasible=0, solves=0, capped=0, iterations=0, gap=0.0, nu={},
-                            share=np.asarray(bld.design_heat_kw, float) / float(np.sum(bld.design_heat_kw)))
+                            share=np.asarray(bld.design_heat_kw, float) / float(np.sum(bld.design_heat_kw)),
+                            hard=[_DaySolver() for _ in range(nb)], soft=[_DaySolver() for _ in range(nb)])
     for k, m in enumerate(mus):
         x = np.asarray(x0, float).copy()
         for d in range(days):
@@ -591,12 +622,16 @@ def _bound_day(qms, wts, x: np.ndarray, sl: slice, band_c, lam: np.ndarray, mu: 
     q = np.zeros((nb, QUARTERS_PER_DAY))
     k_h = np.zeros((nb, QUARTERS_PER_DAY))
     x_end = np.zeros_like(x)
+    loaded = [False] * nb
+
     def alone(i: int):
-        """(building i's day alone or None, its LP solves)."""
-        out = solve_day(dls[i], band_c, lam, None, wts[i], None, end_value) if hard_first else None
+        """(building i's day alone or None, its LP solves); each building keeps its own two HiGHS instances
+        (band held hard, band priced), whose bases carry to its next day."""
+        out = solve_day(dls[i], band_c, lam, None, wts[i], None, end_value, stats.hard[i]) if hard_first else None
         if out is not None:
             return out, 1
-        return solve_day(dls[i], band_c, lam, mu, wts[i], None, end_value), 1 + int(hard_first)
+        loaded[i] = True
+        return solve_day(dls[i], band_c, lam, mu, wts[i], None, end_value, stats.soft[i]), 1 + int(hard_first)
 
     first = []
     for i, (out, n_solves) in enumerate(_map(alone, range(nb))):
@@ -611,8 +646,8 @@ def _bound_day(qms, wts, x: np.ndarray, sl: slice, band_c, lam: np.ndarray, mu: 
     if np.all(q.sum(axis=0) <= cap_kw + 1e-6 * max(float(np.max(cap_kw)), 1.0)):
         return q, k_h, x_end
     q, k_h, x_end, res = capped_day(dls, band_c, lam, mu, wts, end_value, cap_kw, first, stats.share,
-                                    nu0=stats.nu.get(mu))
-    stats.solves += (res.iterations + 2 + int(mu in stats.nu)) * nb     # the loads, the start prices, the rounds
+                                    nu0=stats.nu.get(mu), solvers=stats.soft, loaded=loaded)
+    stats.solves += (res.iterations + 1 + int(mu in stats.nu)) * nb     # the loads, the start prices, the rounds
     stats.nu[mu] = res.nu
     stats.capped += 1
     stats.iterations += res.iterations

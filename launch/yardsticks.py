@@ -56,17 +56,24 @@ def least_loss_kw(*arms) -> np.ndarray:
 
 
 def arbitrage_bound(plant, inputs, start_row: int, days: int, band_c, lam: np.ndarray, loss_arms,
-                    matched: bool = True, progress: bool = False) -> B.BoundResult:
+                    matched: bool = True, progress: bool = False, kh_needed: float | None = None) -> B.BoundResult:
     """Solve the run's bound from the plant's initial state: strict on every day; the comfort-price grid
     over the share window only, chained from the strict bound's state at the window's first midnight
-    (outside the window every price keeps the strict solution). `progress`: a bar per building on stderr."""
+    (outside the window every price keeps the strict solution). `progress`: a bar per building on stderr.
+
+    The grid is solved from its dearest comfort price down and stops at the first price whose K h over the
+    window reach `kh_needed` (the most any arm spent; None: the whole grid). The frontier is convex, so a
+    price whose point lies beyond every arm's comfort gives no arm a higher matched bound than the price
+    before it: the cheap-comfort tail (the buildings far outside the band, the cap binding most, the most
+    column-generation rounds) would cost most of the solve time and change no share."""
     loss_kw = least_loss_kw(*loss_arms)
     sc = plant.scenario
     x0 = np.stack([plant.air_c, plant.envelope_c, plant.heating_c]).astype(float)
     common = dict(p_max_kw=sc.chp.max_thermal_kw, dt_s=plant.dt_s, supply_c=sc.chp.supply_temp_c)
     n_b = plant.b.n
     w = share_window(days)
-    frac = len(B.MU_GRID_EUR_PER_KH) * (w.stop - w.start) / days if matched else 0.0   # per building, in strict ones
+    grid = sorted(B.MU_GRID_EUR_PER_KH, reverse=True)
+    frac = len(grid) * (w.stop - w.start) / days if matched else 0.0   # per building, in strict ones
     bar = Progress(round(n_b * (1 + frac)), f"bound {n_b} buildings x {days} days", enabled=progress)
     res = B.solve_bound(plant.b, inputs, start_row, days, x0, band_c, lam, loss_kw, mu_grid=(),
                         progress=bar.update, **common)
@@ -74,26 +81,28 @@ def arbitrage_bound(plant, inputs, start_row: int, days: int, band_c, lam: np.nd
         bar.close()
         return res
     sl = slice(w.start * QUARTERS_PER_DAY, w.stop * QUARTERS_PER_DAY)
-    done = n_b
-    win = B.solve_bound(plant.b, inputs, start_row + sl.start, w.stop - w.start, res.midnight_states[w.start],
-                        band_c, lam[sl], loss_kw[sl], with_strict=False,
-                        progress=lambda i: bar.update(done + frac * i), **common)
-    bar.close()
-    for mu in win.mu_eur_per_kh:
+    for k, mu in enumerate(grid):
+        done = n_b * (1 + k * (w.stop - w.start) / days)
+        win = B.solve_bound(plant.b, inputs, start_row + sl.start, w.stop - w.start, res.midnight_states[w.start],
+                            band_c, lam[sl], loss_kw[sl], mu_grid=(mu,), with_strict=False,
+                            progress=lambda i, done=done: bar.update(done + frac / len(grid) * i), **common)
         res.heat_kw[mu] = res.heat_kw[res.strict].copy()
         res.kh[mu] = res.kh[res.strict].copy()
         res.heat_kw[mu][sl] = win.heat_kw[mu]
         res.kh[mu][sl] = win.kh[mu]
         res.day_gap_eur[mu] = res.day_gap_eur[res.strict].copy()
         res.day_gap_eur[mu][w] = win.day_gap_eur[mu]
+        res.solve_s += win.solve_s
+        res.solves += win.solves
+        res.infeasible += win.infeasible
+        res.capped_days += win.capped_days
+        res.cap_iterations += win.cap_iterations
+        res.cap_gap_eur += win.cap_gap_eur
+        res.cap_violations.update(win.cap_violations)
+        if kh_needed is not None and float(win.kh[mu].sum()) >= kh_needed:
+            break
+    bar.close()
     res.mu_eur_per_kh = sorted(res.heat_kw)
-    res.solve_s += win.solve_s
-    res.solves += win.solves
-    res.infeasible += win.infeasible
-    res.capped_days += win.capped_days
-    res.cap_iterations += win.cap_iterations
-    res.cap_gap_eur += win.cap_gap_eur
-    res.cap_violations.update(win.cap_violations)
     return res
 
 
@@ -245,7 +254,8 @@ def run_yardsticks(cfg, scenario, inputs, start_row: int, arms: dict, controller
                          "mean_peak_kw": float(np.nanmean(peaks[w]))}
         return more
     res = arbitrage_bound(plant, inputs, start_row, days, cfg.band_c, lam, arms.values(),
-                          matched=getattr(cfg, "bound_matched", True), progress=getattr(cfg, "progress", False))
+                          matched=getattr(cfg, "bound_matched", True), progress=getattr(cfg, "progress", False),
+                          kh_needed=max(float(arm_comfort_kh(a, days)[w].sum()) for a in arms.values()))
     day_cost = res.day_cost_eur()
     for d, row in enumerate(daily):
         row["bound_cost_eur"] = float(day_cost[d])
