@@ -1,7 +1,8 @@
 """Bound speed: the per-building perfect-foresight bound of an `dhn simulate --controller fqi` run.
 
 Usage: python bench/bench_bound.py --data ../shared/data/belgium-2014 [--buildings 100] [--days 80] [--seed 0]
-                                   [--heating radiator|floor] [--loss-kw 18] [--compare runs/y15/s0]
+                                   [--heating radiator|floor] [--loss-kw 18] [--kh-needed 1400]
+                                   [--compare runs/y15/s0]
                                    [--out bench/results/bound_100x80.json]
 
 Solves what the run's yardstick phase solves (launch.yardsticks.arbitrage_bound): the strict bound chained
@@ -10,9 +11,11 @@ Prints the wall time of each phase, the LP count and the time per LP, the days s
 held and their column-generation rounds, and the machine's load average.
 
 The pipe loss is a constant `--loss-kw` in every quarter (a run's is the least its arms lost, about 18 kW); it
-adds a constant to the cost and takes its share of the CHP cap. `--compare RUN`: a run folder of the same
-scenario, seed and days; the frontier's K h and the cost differences between comfort prices are checked
-against its summary.json.
+adds a constant to the cost and takes its share of the CHP cap. `--kh-needed`: the most K h any arm spent over
+the share window (a run passes its own; the shipped plant's rule spends about 1,400): the comfort-price grid
+stops at the first price that reaches it, as in a run; without it the whole grid is solved. `--compare RUN`:
+a run folder of the same scenario, seed and days; the frontier's K h and the cost differences between comfort
+prices are checked against its summary.json (at the prices both solved).
 """
 from __future__ import annotations
 
@@ -43,7 +46,11 @@ def compare(res: B.BoundResult, run_dir: Path, w: slice) -> dict:
     strict_ours = ours[-1][2]
     strict_rec = rec[-1]["cost_eur"]
     rows = []
-    for (mu, kh, cost), r in zip(ours, rec):
+    by_mu = {r["mu_eur_per_kh"]: r for r in rec}
+    for mu, kh, cost in ours:
+        if mu not in by_mu:
+            continue
+        r = by_mu[mu]
         rows.append({"mu_eur_per_kh": mu, "kh": kh, "kh_recorded": r["kh"],
                      "cost_above_strict_eur": cost - strict_ours,
                      "cost_above_strict_recorded_eur": r["cost_eur"] - strict_rec})
@@ -62,6 +69,7 @@ def main(argv=None) -> int:
     ap.add_argument("--band", default="19.5,20.5")
     ap.add_argument("--heating", choices=("radiator", "floor"), default="radiator")
     ap.add_argument("--loss-kw", type=float, default=18.0)
+    ap.add_argument("--kh-needed", type=float, default=None)
     ap.add_argument("--compare", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
@@ -78,7 +86,8 @@ def main(argv=None) -> int:
     strict = arbitrage_bound(plant, inputs, row, a.days, band, np.asarray(lam), [no_loss], matched=False)
     t_strict = time.perf_counter() - t0
     t0 = time.perf_counter()
-    full = arbitrage_bound(plant, inputs, row, a.days, band, np.asarray(lam), [no_loss], matched=True, progress=True)
+    full = arbitrage_bound(plant, inputs, row, a.days, band, np.asarray(lam), [no_loss], matched=True, progress=True,
+                          kh_needed=a.kh_needed)
     t_full = time.perf_counter() - t0
     load1 = os.getloadavg()
     w = share_window(a.days)
@@ -89,7 +98,7 @@ def main(argv=None) -> int:
         "infeasible_building_days": full.infeasible, "heating": a.heating, "loss_kw": a.loss_kw,
         "strict_cap_held_days": strict.capped_days, "strict_cap_rounds": strict.cap_iterations,
         "all_cap_held_days": full.capped_days, "all_cap_rounds": full.cap_iterations,
-        "cap_gap_eur": full.cap_gap_eur,
+        "cap_gap_eur": full.cap_gap_eur, "kh_needed": a.kh_needed, "comfort_prices": full.mu_eur_per_kh,
         "strict_cost_eur": float(strict.day_cost_eur().sum()),
         "same_strict_in_both": bool(np.array_equal(strict.building_heat_kw, full.building_heat_kw)),
         "loadavg_before": load0, "loadavg_after": load1, "cpus": os.cpu_count(),
