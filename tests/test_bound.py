@@ -231,6 +231,29 @@ def test_the_bound_phase_shows_its_progress(capsys):
     assert capsys.readouterr().err == ""
 
 
+def test_the_grid_stops_at_the_comfort_every_arm_spent_and_no_matched_bound_moves():
+    """The run solves its comfort prices from the dearest down and stops at the first whose K h reach the most any
+    arm spent; every budget up to that keeps the matched bound of the whole grid."""
+    from types import SimpleNamespace
+
+    from dhn.launch.yardsticks import arbitrage_bound
+    plant, inputs, sc, row = _plant(days=3)
+    lam = thermal_price_eur_mwh(inputs.price_eur_mwh[row:row + 3 * 96], sc.chp.gas_eur_mwh, sc.chp.eta, sc.chp.phi)
+    arm = SimpleNamespace(pipe_loss_kwh=np.zeros(3 * 96))
+    w = slice(0, 3)
+    full = arbitrage_bound(plant, inputs, row, 3, (19.5, 20.5), np.asarray(lam), [arm])
+    assert full.mu_eur_per_kh == sorted(B.MU_GRID_EUR_PER_KH) + [B.STRICT_EUR_PER_KH]
+    points = {mu: kh for mu, kh, _ in full.frontier(w)}
+    grid = sorted(B.MU_GRID_EUR_PER_KH, reverse=True)
+    needed = points[grid[1]]
+    assert needed > points[grid[0]]                     # a cheaper comfort price spends more K h
+    part = arbitrage_bound(plant, inputs, row, 3, (19.5, 20.5), np.asarray(lam), [arm], kh_needed=needed)
+    assert part.mu_eur_per_kh == sorted(grid[:2]) + [B.STRICT_EUR_PER_KH]
+    assert part.solves < full.solves
+    for budget in np.linspace(0.0, needed, 7):
+        assert np.isclose(part.matched_cost_eur(budget, w), full.matched_cost_eur(budget, w), rtol=0, atol=1e-6)
+
+
 def _coupled_linprog_day(days, band, lam, mu, ws, value, cap):
     """Every building's day LP written out for linprog in one LP, with the cap sum_b Q_b,t <= cap_t."""
     import scipy.sparse as sp
