@@ -35,8 +35,10 @@ level and misses what running colder saves (the MPC beat it on an 8-building run
 start energy" is infeasible when the weather cools, and a free end drains storage every day. The
 chained day LPs are feasible plans on the model, so the chain can only cost more than the whole-run
 optimum by what its midnight valuation gets wrong. Each building-day is condensed on its 96 heat values
-(`condense`, a numba kernel) and solved by one reused HiGHS instance (`_DaySolver`): 8,265 strict LPs of
-100 buildings x 80 days in about a minute (bench/bench_bound.py).
+(`condense`, a numba kernel) and solved on HiGHS instances of its own (`_DaySolver`, one with the band held
+hard, one with it priced), each load starting from the building's last basis. With the CHP cap held, the
+strict bound of 100 buildings x 80 days takes about 3 minutes on 2 idle cores, 83,361 LPs
+(bench/bench_bound.py).
 
 Comfort: a slack e >= 0 per checked instant, lo - e <= T_air <= hi + e; its K h are
 e x 0.25 h / POINTS. The strict bound prices them at `STRICT_EUR_PER_KH` (the least comfort
