@@ -92,6 +92,12 @@ CAP_TOL_EUR = 0.5
 """A capped day's column generation stops when its plan is within this of the Lagrangian bound; the gap left
 is taken off the day's cost (BoundResult.day_cost_eur)."""
 AIR, ENV, HEAT = 0, 1, 2
+DUAL_TOL = 1e-10
+"""HiGHS's dual feasibility tolerance on the building-day LPs: its default 1e-7 is 1e-5 of a heat price of
+0.01 EUR per kW and quarter, and the column generation's Lagrangian bound (a sum of the LPs' minima) then
+stalled or sat above the coupled optimum on the 3-building test."""
+LAZY_TOL = 1e-7
+"""A lazy row counts as broken beyond this (HiGHS's own primal feasibility tolerance)."""
 
 
 @dataclass
@@ -257,17 +263,34 @@ class _DaySolver:
     def __init__(self):
         self.h = highspy.Highs()
         self.h.silent()
-        for key, value in (("presolve", "off"), ("threads", 1), ("solver", "simplex"), ("simplex_strategy", 1)):
+        for key, value in (("presolve", "off"), ("threads", 1), ("solver", "simplex"), ("simplex_strategy", 1),
+                           ("dual_feasibility_tolerance", DUAL_TOL)):
             self.h.setOptionValue(key, value)
         self.n_heat = 0
         self._basis: dict[tuple[int, int], object] = {}
+        self._lazy = None
 
     def load(self, cost: np.ndarray, a: np.ndarray, row_lo: np.ndarray, row_hi: np.ndarray,
-             slack_rows: int = 0, col_hi: np.ndarray | None = None) -> np.ndarray | None:
+             slack_rows: int = 0, col_hi: np.ndarray | None = None, lazy: slice | None = None) -> np.ndarray | None:
         """Load min cost . x over x >= 0 with row_lo <= [a, I, -I] x <= row_hi, the identities over the first
         `slack_rows` rows (cost holds a's columns, then the 2 slack_rows slack columns), and solve it; the
-        solution, None unless optimal. `col_hi`: upper bounds on a's columns (default none)."""
+        solution, None unless optimal. `col_hi`: upper bounds on a's columns (default none). `lazy`: rows of a
+        (after the slack rows) left out until a solution breaks them, then added and the LP solved again; the
+        solution is the full LP's (the substation's heat limit binds for few buildings, and the LP without its
+        96 rows solves in about 60 % of the time)."""
         n_row = a.shape[0]
+        self._col_hi = None
+        if lazy is not None:
+            keep = np.ones(n_row, bool)
+            keep[lazy] = False
+            self._lazy = (a[lazy], row_lo[lazy], row_hi[lazy], np.zeros(int((~keep).sum()), bool))
+            # the heat limit row Q_t + (nonnegative gains) . Q <= b_t implies Q_t <= b_t: without it the LP
+            # could be unbounded (heat credited at the day's end beyond its price, overheating priced low)
+            self._col_hi = np.maximum(row_hi[lazy], 0.0) * (1.0 + 1e-9) + 1e-9
+            a, row_lo, row_hi = a[keep], row_lo[keep], row_hi[keep]
+            n_row = a.shape[0]
+        else:
+            self._lazy = None
         start, index, value = _colwise(a)
         if slack_rows:
             k = np.arange(slack_rows, dtype=np.int32)
@@ -276,10 +299,9 @@ class _DaySolver:
             value = np.r_[value, np.ones(slack_rows), -np.ones(slack_rows)]
         n_col = start.size - 1
         inf = highspy.kHighsInf
-        upper = np.full(n_col, inf)
-        if col_hi is not None:
-            upper[:a.shape[1]] = col_hi
         self.n_heat = a.shape[1]
+        upper = np.full(n_col, inf)
+        upper[:self.n_heat] = self._heat_hi(col_hi)
         status = self.h.passModel(n_col, n_row, value.size, 1, 1, 0.0, np.ascontiguousarray(cost, dtype=float),
                                   np.zeros(n_col), upper, np.where(np.isfinite(row_lo), row_lo, -inf),
                                   np.where(np.isfinite(row_hi), row_hi, inf), start, index, value,
@@ -289,10 +311,10 @@ class _DaySolver:
         shape = (n_col, n_row)
         if shape in self._basis:
             self.h.setBasis(self._basis[shape])
-        x = self._run()
-        if x is not None:
+        self.h.run()
+        if self.h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
             self._basis[shape] = self.h.getBasis()
-        return x
+        return self._run(ran=True)
 
     solve = load
 
@@ -306,15 +328,48 @@ class _DaySolver:
         """Upper bounds col_hi (None: none) on the loaded LP's heat columns; with `run`, solved again from the
         last basis (else None)."""
         n = self.n_heat
-        hi = np.full(n, highspy.kHighsInf) if col_hi is None else np.ascontiguousarray(col_hi, dtype=float)
-        self.h.changeColsBounds(n, np.arange(n, dtype=np.int32), np.zeros(n), hi)
+        self.h.changeColsBounds(n, np.arange(n, dtype=np.int32), np.zeros(n), self._heat_hi(col_hi))
         return self._run() if run else None
 
-    def _run(self) -> np.ndarray | None:
-        self.h.run()
-        if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-            return None
-        return np.asarray(self.h.getSolution().col_value, float)
+    def objective(self) -> float:
+        """The last solution's objective value."""
+        return float(self.h.getInfo().objective_function_value)
+
+    def heat_duals(self) -> np.ndarray:
+        """The last solution's reduced costs of the heat columns (EUR per kW; negative at a binding upper bound)."""
+        return np.asarray(self.h.getSolution().col_dual, float)[:self.n_heat]
+
+    def _heat_hi(self, col_hi: np.ndarray | None) -> np.ndarray:
+        """Upper bounds of the heat columns: col_hi (None: none) within those the lazy rows imply."""
+        hi = np.full(self.n_heat, highspy.kHighsInf) if col_hi is None else np.asarray(col_hi, dtype=float)
+        if self._col_hi is not None and self._col_hi.size == self.n_heat:
+            hi = np.minimum(hi, self._col_hi)
+        return np.ascontiguousarray(hi, dtype=float)
+
+    def _run(self, ran: bool = False) -> np.ndarray | None:
+        """Solve (unless `ran`), adding the lazy rows the solution breaks until it breaks none."""
+        while True:
+            if not ran:
+                self.h.run()
+            ran = False
+            if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+                return None
+            x = np.asarray(self.h.getSolution().col_value, float)
+            if self._lazy is None:
+                return x
+            la, lo, hi, added = self._lazy
+            r = la @ x[:la.shape[1]]
+            broken = ~added & ((r > hi + LAZY_TOL) | (r < lo - LAZY_TOL))
+            if not broken.any():
+                return x
+            added |= broken
+            rows = la[broken]
+            nz = rows != 0.0
+            start = np.r_[0, np.cumsum(nz.sum(axis=1))[:-1]].astype(np.int32)
+            index = np.nonzero(nz)[1].astype(np.int32)
+            inf = highspy.kHighsInf
+            self.h.addRows(rows.shape[0], np.where(np.isfinite(lo[broken]), lo[broken], -inf),
+                           np.where(np.isfinite(hi[broken]), hi[broken], inf), index.size, start, index, rows[nz])
 
 
 _SOLVERS = threading.local()
@@ -335,6 +390,12 @@ def heat_limit_rows(d: DayLp) -> tuple[np.ndarray, np.ndarray]:
     lim_a = np.eye(n) + 0.5 * d.g_kw_k[:, None] * (h_prev_gain + d.h_gain)
     lim_b = d.g_kw_k * (d.supply_c - 0.5 * (h_prev_free + d.h_free))
     return lim_a, lim_b
+
+
+def limit_rows_of(d: DayLp) -> slice:
+    """Where `day_lp` puts the heat-limit rows (after the air rows), the rows `_DaySolver` keeps lazy."""
+    k = d.n * d.points
+    return slice(k, k + d.n)
 
 
 def day_lp(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu_eur_per_kh: float | None,
@@ -381,7 +442,7 @@ def solve_day(d: DayLp, band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu
     `solver`: the HiGHS instance to load it in (default: the calling thread's)."""
     c, a, row_lo, row_hi, m = day_lp(d, band_c, lam_eur_mwh, mu_eur_per_kh, end_weights, end_min_j,
                                      end_value_eur_per_j)
-    x = (solver or _solver()).load(c, a, row_lo, row_hi, slack_rows=m)
+    x = (solver or _solver()).load(c, a, row_lo, row_hi, slack_rows=m, lazy=limit_rows_of(d))
     if x is None:
         return None
     q, kh, x_end = day_outcome(d, band_c, x[:d.n])
@@ -415,15 +476,16 @@ def _solver_pool(n: int) -> list[_DaySolver]:
 def capped_day(days_lp: list[DayLp], band_c: tuple[float, float], lam_eur_mwh: np.ndarray, mu_eur_per_kh: float,
                end_weights: list[np.ndarray], end_value_eur_per_j: float, cap_kw: np.ndarray,
                first: list[np.ndarray | None], share: np.ndarray, tol_eur: float = CAP_TOL_EUR, max_iter: int = 80,
-               nu0: np.ndarray | None = None, solvers: list[_DaySolver] | None = None,
-               loaded: list[bool] | None = None):
+               solvers: list[_DaySolver] | None = None, loaded: list[bool] | None = None):
     """One day of every building with their summed heat held under the CHP's cap (sum_b Q_b,t <= cap_t), by
     column generation (aggregator.coupling): each building prices the cap's duals into its own LP (at the
     comfort price mu; warm-started HiGHS, the buildings on parallel threads). `first`: each building's plan
     without the cap (or None); `share` (buildings,), summing to 1: the start plans hold building b under
-    share_b cap_t, a plan within the cap (e.g. its design heat's share); `nu0`: cap prices (EUR per kW and
-    quarter) to start from, e.g. the last day's. `solvers`: one HiGHS instance per building (default: the
-    calling thread's pool); `loaded[b]`: solvers[b] holds building b's LP of this day and price (its plan alone).
+    share_b cap_t, a plan within the cap (e.g. its design heat's share). The first cap prices are the median over
+    the buildings of what one more kW is worth to each on its share (the reduced cost of its heat where the share
+    binds): on the shipped plant's days that need most rounds this halves them, against the last day's prices.
+    `solvers`: one HiGHS instance per building (default: the calling thread's pool); `loaded[b]`: solvers[b]
+    holds building b's LP of this day and price (its plan alone).
     Returns (Q (buildings, n), K h (buildings, n), end states (3, buildings), CoupledResult)."""
     n = days_lp[0].n
     lps = [day_lp(d, band_c, lam_eur_mwh, mu_eur_per_kh, w, None, end_value_eur_per_j)
@@ -442,23 +504,28 @@ def capped_day(days_lp: list[DayLp], band_c: tuple[float, float], lam_eur_mwh: n
         if loaded[i]:
             x = pool[i].set_col_hi(fair_hi)
         else:
-            x = pool[i].load(*lps[i][:4], slack_rows=lps[i][4], col_hi=fair_hi)
+            x = pool[i].load(*lps[i][:4], slack_rows=lps[i][4], col_hi=fair_hi, lazy=limit_rows_of(days_lp[i]))
+        value = np.maximum(-pool[i].heat_duals(), 0.0) if x is not None else np.zeros(n)
         pool[i].set_col_hi(None, run=False)
         fair = [plan(i, x[:n])] if x is not None else []
-        return [plan(i, np.zeros(n))] + fair + ([plan(i, first[i])] if first[i] is not None else [])
+        return [plan(i, np.zeros(n))] + fair + ([plan(i, first[i])] if first[i] is not None else []), value
 
-    initial = _map(load, range(len(days_lp)))
+    initial, values = map(list, zip(*_map(load, range(len(days_lp)))))
 
     def price_one(i: int, nu: np.ndarray) -> tuple[float, np.ndarray]:
+        """Building i's best plan at cap prices nu, its cost the LP's own minimum less the prices (the K h
+        recounted from its air would price HiGHS's 1e-7 K feasibility tolerance at the strict 5000 EUR per K h
+        and lift the Lagrangian bound above the coupled optimum)."""
         x = pool[i].resolve(cost_heat[i] + nu)
-        return plan(i, x[:n]) if x is not None else initial[i][0]
+        if x is None:
+            return initial[i][0]
+        return pool[i].objective() - float(nu @ x[:n]), x[:n]
 
     def price(nu: np.ndarray) -> list[tuple[float, np.ndarray]]:
         return _map(lambda i: price_one(i, nu), range(len(days_lp)))
 
-    if nu0 is not None:
-        for i, pl in enumerate(price(np.asarray(nu0, float))):
-            initial[i].append(pl)
+    for i, pl in enumerate(price(np.median(np.stack(values), axis=0))):
+        initial[i].append(pl)
 
     res = solve_coupled(initial, price, np.asarray(cap_kw, float), tol_eur, max_iter)
     if res is None:
@@ -586,7 +653,7 @@ def solve_bound(bld, inputs, start_row: int, days: int, x0: np.ndarray, band_c: 
     qms = [quarter_models(bld, i, inputs, start_row, nq, dt_s, supply_c, radiant_frac=radiant_frac)
            for i in range(nb)]
     wts = [stored_heat_weights(bld, i) for i in range(nb)]
-    stats = SimpleNamespace(infeasible=0, solves=0, capped=0, iterations=0, gap=0.0, nu={},
+    stats = SimpleNamespace(infeasible=0, solves=0, capped=0, iterations=0, gap=0.0,
                             share=np.asarray(bld.design_heat_kw, float) / float(np.sum(bld.design_heat_kw)),
                             hard=[_DaySolver() for _ in range(nb)], soft=[_DaySolver() for _ in range(nb)])
     for k, m in enumerate(mus):
@@ -648,9 +715,8 @@ def _bound_day(qms, wts, x: np.ndarray, sl: slice, band_c, lam: np.ndarray, mu: 
     if np.all(q.sum(axis=0) <= cap_kw + 1e-6 * max(float(np.max(cap_kw)), 1.0)):
         return q, k_h, x_end
     q, k_h, x_end, res = capped_day(dls, band_c, lam, mu, wts, end_value, cap_kw, first, stats.share,
-                                    nu0=stats.nu.get(mu), solvers=stats.soft, loaded=loaded)
-    stats.solves += (res.iterations + 1 + int(mu in stats.nu)) * nb     # the loads, the start prices, the rounds
-    stats.nu[mu] = res.nu
+                                    solvers=stats.soft, loaded=loaded)
+    stats.solves += (res.iterations + 2) * nb     # the loads, the start prices, the rounds
     stats.capped += 1
     stats.iterations += res.iterations
     stats.last_gap = max(res.upper - res.lower, 0.0)

@@ -16,6 +16,10 @@ from dataclasses import dataclass
 import highspy
 import numpy as np
 
+SMOOTHING = 0.5
+"""Wentges smoothing of the prices (0: plain column generation); on the shipped plant's capped days 0.5 took
+a fifth fewer rounds than none, 0.8 none fewer."""
+
 Plan = tuple[float, np.ndarray]
 """(f_b(x), u_b(x) per period) of one block's plan."""
 
@@ -68,10 +72,15 @@ class _Master:
 
 
 def solve_coupled(initial: Sequence[Sequence[Plan]], price: Callable[[np.ndarray], list[Plan]], cap: np.ndarray,
-                  tol: float, max_iter: int = 60) -> CoupledResult | None:
+                  tol: float, max_iter: int = 60, smoothing: float = SMOOTHING) -> CoupledResult | None:
     """Column generation (module doc) from `initial` plans per block, which must hold a mixture within `cap`
     (e.g. each block's least-use plan). price(nu) -> each block's best plan at costs f + nu . u. None when
-    the initial plans admit no mixture within the capacity."""
+    the initial plans admit no mixture within the capacity.
+
+    `smoothing` (Wentges): the blocks are priced at a mix of the best Lagrangian prices so far and the
+    master's, smoothing * best + (1 - smoothing) * master, which damps the master's jumping duals; a round
+    whose plans do not improve the master (mis-pricing) or whose prices do not raise the Lagrangian bound is
+    followed by one at the master's own prices."""
     cap = np.asarray(cap, float)
     plans = [list(bp) for bp in initial]
     master = _Master(len(plans), cap)
@@ -79,18 +88,28 @@ def solve_coupled(initial: Sequence[Sequence[Plan]], price: Callable[[np.ndarray
         for pl in bp:
             master.add(b, pl)
     lower = -np.inf
+    nu_best = None
+    alpha = smoothing
     for it in range(1, max_iter + 1):
         out = master.solve()
         if out is None:
             return None
         w, upper, nu, sigma = out
-        best = price(nu)
-        lower = max(lower, sum(f + float(nu @ u) for f, u in best) - float(nu @ cap))
+        nu_price = nu if nu_best is None or alpha <= 0.0 else alpha * nu_best + (1.0 - alpha) * nu
+        best = price(nu_price)
+        value = sum(f + float(nu_price @ u) for f, u in best) - float(nu_price @ cap)
+        raised = value > lower
+        if raised:
+            lower, nu_best = value, nu_price
         if upper - lower <= tol:
             return CoupledResult(w, plans, upper, lower, it, nu)
+        improving = 0
         for b, (f, u) in enumerate(best):
-            if f + float(nu @ u) < sigma[b] - 1e-12:
+            better = f + float(nu @ u) < sigma[b] - 1e-12
+            improving += better
+            if better or nu_price is not nu:
                 plans[b].append((f, u))
                 master.add(b, (f, u))
+        alpha = smoothing if improving and raised else 0.0
     w, upper, nu, _ = master.solve()
     return CoupledResult(w, plans, upper, lower, max_iter, nu)

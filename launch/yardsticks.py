@@ -99,7 +99,7 @@ def arbitrage_bound(plant, inputs, start_row: int, days: int, band_c, lam: np.nd
         res.cap_iterations += win.cap_iterations
         res.cap_gap_eur += win.cap_gap_eur
         res.cap_violations.update(win.cap_violations)
-        if kh_needed is not None and float(win.kh[mu].sum()) >= kh_needed:
+        if kh_needed is not None and float(win.day_kh(mu).sum()) >= kh_needed:     # summed as frontier() sums
             break
     bar.close()
     res.mu_eur_per_kh = sorted(res.heat_kw)
