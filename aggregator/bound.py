@@ -18,7 +18,8 @@ The CHP cap couples the buildings: sum_b Q_b,t + L_t <= P_max. Each building-day
 a day whose sum passes the cap in some quarter is solved again with the cap held (`capped_day`: column
 generation over the buildings' own LPs, aggregator.coupling), and what is left of the gap between its plan
 and the Lagrangian bound (at most `CAP_TOL_EUR`) is taken off the day's cost. On radiators the cap binds
-on few days; with floor heating the buildings alone would draw up to 2.4 MW in the cheapest quarters.
+in a few quarters of 53 of the 80 days (the buildings alone would draw up to 575 kW more in the cheapest);
+with floor heating on every day, up to 2.4 MW more.
 
 Pipe losses: the documented approximation is an additive loss L_t per quarter, the least loss any
 arm of the run measured in that quarter (launch.yardsticks.least_loss_kw; the supply temperature is
@@ -36,9 +37,9 @@ start energy" is infeasible when the weather cools, and a free end drains storag
 chained day LPs are feasible plans on the model, so the chain can only cost more than the whole-run
 optimum by what its midnight valuation gets wrong. Each building-day is condensed on its 96 heat values
 (`condense`, a numba kernel) and solved on HiGHS instances of its own (`_DaySolver`, one with the band held
-hard, one with it priced), each load starting from the building's last basis. With the CHP cap held, the
-strict bound of 100 buildings x 80 days takes about 3 minutes on 2 idle cores, 83,361 LPs
-(bench/bench_bound.py).
+hard, one with it priced), each load starting from the building's last basis, the heat-limit rows added
+only when a solution breaks them. With the CHP cap held, the strict bound of 100 buildings x 80 days takes
+87 s on 2 idle cores (47,464 LPs), 149 s with the comfort-price grid of a run (bench/bench_bound.py).
 
 Comfort: a slack e >= 0 per checked instant, lo - e <= T_air <= hi + e; its K h are
 e x 0.25 h / POINTS. The strict bound prices them at `STRICT_EUR_PER_KH` (the least comfort

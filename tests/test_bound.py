@@ -34,6 +34,28 @@ def test_day_lp_equals_the_brute_force_optimum_of_a_tiny_storage():
     assert np.isclose(q_lp[1], 3.5) and np.isclose((d.t_free + d.t_gain @ q_lp)[2], 19.5)
 
 
+def test_the_heat_limit_kept_lazy_gives_the_full_lps_optimum_when_it_binds():
+    """The substation's limit rows are left out of the LP until a solution breaks them (module doc); with an
+    exchanger small enough to bind, the solve still equals linprog on every row written out."""
+    from scipy.optimize import linprog
+    d = _storage_day()
+    d.h_free, d.h_gain = np.full(3, 30.0), np.tril(np.ones((3, 3))) * 0.5      # the emitter warms with its heat
+    d.g_kw_k = np.full(3, 0.08)       # quarter 1: 1.02 Q_1 <= 0.08 (70 - 30) kW, below the 3.5 kW wanted
+    lam = np.array([80.0, 20.0, 50.0])
+    band = (19.5, 20.5)
+    solver = B._DaySolver()
+    q, kh, _ = B.solve_day(d, band, lam, B.STRICT_EUR_PER_KH, solver=solver)
+    c, a, lo, hi, m = B.day_lp(d, band, lam, B.STRICT_EUR_PER_KH)
+    full = np.hstack([a, np.eye(a.shape[0], m), -np.eye(a.shape[0], m)])
+    fin = np.isfinite(lo)
+    ref = linprog(c, A_ub=np.vstack([full, -full[fin]]), b_ub=np.r_[hi, -lo[fin]], bounds=(0, None), method="highs")
+    assert ref.status == 0
+    assert np.isclose(float(c[:3] @ q) + B.STRICT_EUR_PER_KH * float(kh.sum()), ref.fun, rtol=1e-9, atol=1e-9)
+    lim_a, lim_b = B.heat_limit_rows(d)
+    assert np.all(lim_a @ q <= lim_b + 1e-7) and np.isclose((lim_a @ q - lim_b)[1], 0.0, atol=1e-7)   # binds
+    assert a.shape[0] - 3 < solver.h.getNumRow() < a.shape[0]       # the broken row was added, not the others
+
+
 def test_comfort_price_trades_kelvin_hours_for_cost():
     d = _storage_day(loss_k=1.0)
     lam = np.array([80.0, 80.0, 80.0])
