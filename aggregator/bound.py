@@ -270,6 +270,7 @@ class _DaySolver:
         self.n_heat = 0
         self._basis: dict[tuple[int, int], object] = {}
         self._lazy = None
+        self._col_hi: np.ndarray | None = None
 
     def load(self, cost: np.ndarray, a: np.ndarray, row_lo: np.ndarray, row_hi: np.ndarray,
              slack_rows: int = 0, col_hi: np.ndarray | None = None, lazy: slice | None = None) -> np.ndarray | None:
@@ -280,18 +281,16 @@ class _DaySolver:
         solution is the full LP's (the substation's heat limit binds for few buildings, and the LP without its
         96 rows solves in about 60 % of the time)."""
         n_row = a.shape[0]
-        self._col_hi = None
+        self._lazy, self._col_hi = None, None
         if lazy is not None:
             keep = np.ones(n_row, bool)
             keep[lazy] = False
-            self._lazy = (a[lazy], row_lo[lazy], row_hi[lazy], np.zeros(int((~keep).sum()), bool))
+            self._lazy = (a[lazy], row_lo[lazy], row_hi[lazy], np.zeros(a[lazy].shape[0], bool))
             # the heat limit row Q_t + (nonnegative gains) . Q <= b_t implies Q_t <= b_t: without it the LP
             # could be unbounded (heat credited at the day's end beyond its price, overheating priced low)
             self._col_hi = np.maximum(row_hi[lazy], 0.0) * (1.0 + 1e-9) + 1e-9
             a, row_lo, row_hi = a[keep], row_lo[keep], row_hi[keep]
             n_row = a.shape[0]
-        else:
-            self._lazy = None
         start, index, value = _colwise(a)
         if slack_rows:
             k = np.arange(slack_rows, dtype=np.int32)
@@ -343,7 +342,7 @@ class _DaySolver:
     def _heat_hi(self, col_hi: np.ndarray | None) -> np.ndarray:
         """Upper bounds of the heat columns: col_hi (None: none) within those the lazy rows imply."""
         hi = np.full(self.n_heat, highspy.kHighsInf) if col_hi is None else np.asarray(col_hi, dtype=float)
-        if self._col_hi is not None and self._col_hi.size == self.n_heat:
+        if self._col_hi is not None:
             hi = np.minimum(hi, self._col_hi)
         return np.ascontiguousarray(hi, dtype=float)
 
