@@ -347,13 +347,17 @@ class _DaySolver:
         return np.ascontiguousarray(hi, dtype=float)
 
     def _run(self, ran: bool = False) -> np.ndarray | None:
-        """Solve (unless `ran`), adding the lazy rows the solution breaks until it breaks none."""
+        """Solve (unless `ran`), adding the lazy rows the solution breaks until it breaks none. A warm start
+        that ends without a proven optimum (HiGHS's kUnknown after numerical trouble) is solved again cold."""
         while True:
             if not ran:
                 self.h.run()
             ran = False
             if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-                return None
+                self.h.clearSolver()
+                self.h.run()
+                if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+                    return None
             x = np.asarray(self.h.getSolution().col_value, float)
             if self._lazy is None:
                 return x
@@ -518,14 +522,15 @@ def capped_day(days_lp: list[DayLp], band_c: tuple[float, float], lam_eur_mwh: n
         and lift the Lagrangian bound above the coupled optimum)."""
         x = pool[i].resolve(cost_heat[i] + nu)
         if x is None:
-            return initial[i][0]
+            return None
         return pool[i].objective() - float(nu @ x[:n]), x[:n]
 
-    def price(nu: np.ndarray) -> list[tuple[float, np.ndarray]]:
+    def price(nu: np.ndarray) -> list[tuple[float, np.ndarray] | None]:
         return _map(lambda i: price_one(i, nu), range(len(days_lp)))
 
     for i, pl in enumerate(price(np.median(np.stack(values), axis=0))):
-        initial[i].append(pl)
+        if pl is not None:
+            initial[i].append(pl)
 
     res = solve_coupled(initial, price, np.asarray(cap_kw, float), tol_eur, max_iter)
     if res is None:

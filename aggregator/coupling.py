@@ -74,8 +74,10 @@ class _Master:
 def solve_coupled(initial: Sequence[Sequence[Plan]], price: Callable[[np.ndarray], list[Plan]], cap: np.ndarray,
                   tol: float, max_iter: int = 60, smoothing: float = SMOOTHING) -> CoupledResult | None:
     """Column generation (module doc) from `initial` plans per block, which must hold a mixture within `cap`
-    (e.g. each block's least-use plan). price(nu) -> each block's best plan at costs f + nu . u. None when
-    the initial plans admit no mixture within the capacity.
+    (e.g. each block's least-use plan). price(nu) -> each block's best plan at costs f + nu . u, or None for a
+    block whose LP found no proven optimum: that round then adds no plan for it and does not count towards the
+    Lagrangian bound (any plan in its place would not be the minimum the bound needs). None when the initial
+    plans admit no mixture within the capacity.
 
     `smoothing` (Wentges): the blocks are priced at a mix of the best Lagrangian prices so far and the
     master's, smoothing * best + (1 - smoothing) * master, which damps the master's jumping duals; a round
@@ -97,14 +99,18 @@ def solve_coupled(initial: Sequence[Sequence[Plan]], price: Callable[[np.ndarray
         w, upper, nu, sigma = out
         nu_price = nu if nu_best is None or alpha <= 0.0 else alpha * nu_best + (1.0 - alpha) * nu
         best = price(nu_price)
-        value = sum(f + float(nu_price @ u) for f, u in best) - float(nu_price @ cap)
+        priced = all(pl is not None for pl in best)
+        value = (sum(f + float(nu_price @ u) for f, u in best) - float(nu_price @ cap)) if priced else -np.inf
         raised = value > lower
         if raised:
             lower, nu_best = value, nu_price
         if upper - lower <= tol:
             return CoupledResult(w, plans, upper, lower, it, nu)
         improving = 0
-        for b, (f, u) in enumerate(best):
+        for b, pl in enumerate(best):
+            if pl is None:
+                continue
+            f, u = pl
             better = f + float(nu @ u) < sigma[b] - 1e-12
             improving += better
             if better or nu_price is not nu:
