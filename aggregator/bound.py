@@ -348,16 +348,18 @@ class _DaySolver:
 
     def _run(self, ran: bool = False) -> np.ndarray | None:
         """Solve (unless `ran`), adding the lazy rows the solution breaks until it breaks none. A warm start
-        that ends without a proven optimum (HiGHS's kUnknown after numerical trouble) is solved again cold."""
+        that ends without a proven optimum or a proof of infeasibility (HiGHS's kUnknown after numerical trouble)
+        is solved again cold."""
+        done = (highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kInfeasible)
         while True:
             if not ran:
                 self.h.run()
             ran = False
-            if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            if self.h.getModelStatus() not in done:
                 self.h.clearSolver()
                 self.h.run()
-                if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-                    return None
+            if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+                return None
             x = np.asarray(self.h.getSolution().col_value, float)
             if self._lazy is None:
                 return x
