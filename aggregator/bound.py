@@ -39,7 +39,8 @@ optimum by what its midnight valuation gets wrong. Each building-day is condense
 (`condense`, a numba kernel) and solved on HiGHS instances of its own (`_DaySolver`, one with the band held
 hard, one with it priced), each load starting from the building's last basis, the heat-limit rows added
 only when a solution breaks them. With the CHP cap held, the strict bound of 100 buildings x 80 days takes
-87 s on 2 idle cores (47,464 LPs), 149 s with the comfort-price grid of a run (bench/bench_bound.py).
+71 s on 2 idle cores (47,464 LPs), 126 s with the comfort-price grid of a run (bench/bench_bound.py;
+floor heating, the cap held on every day: 399 s and 648 s).
 
 Comfort: a slack e >= 0 per checked instant, lo - e <= T_air <= hi + e; its K h are
 e x 0.25 h / POINTS. The strict bound prices them at `STRICT_EUR_PER_KH` (the least comfort

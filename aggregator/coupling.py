@@ -71,7 +71,7 @@ class _Master:
         return w, float(self.h.getInfo().objective_function_value), np.maximum(-y[self.nb:], 0.0), y[:self.nb]
 
 
-def solve_coupled(initial: Sequence[Sequence[Plan]], price: Callable[[np.ndarray], list[Plan]], cap: np.ndarray,
+def solve_coupled(initial: Sequence[Sequence[Plan]], price: Callable[[np.ndarray], list[Plan | None]], cap: np.ndarray,
                   tol: float, max_iter: int = 60, smoothing: float = SMOOTHING) -> CoupledResult | None:
     """Column generation (module doc) from `initial` plans per block, which must hold a mixture within `cap`
     (e.g. each block's least-use plan). price(nu) -> each block's best plan at costs f + nu . u, or None for a
