@@ -26,19 +26,11 @@ import numpy as np
 
 from dhn.agents.tcl import valve_open
 from dhn.aggregator.concentrator import concentrate_steps
+from dhn.bus import session as bus
 from dhn.bus.keys import DEFAULT_PREFIX, Keys
 from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback
 from dhn.bus.node_cli import setup_logging
 from dhn.bus.security import format_ids, parse_ids
-from dhn.bus.session import (
-    DEFAULT_ENDPOINT,
-    NodeOptionError,
-    close_all,
-    env_default,
-    is_put,
-    open_node_session,
-    report_node_error,
-)
 from dhn.errors import DhnError
 
 log = logging.getLogger("dhn.concentrator")
@@ -173,7 +165,7 @@ class ConcentratorNode:
         if i not in self.idset:
             return
         with self.cond:
-            (self.alive.add if is_put(sample) else self.alive.discard)(i)
+            (self.alive.add if bus.is_put(sample) else self.alive.discard)(i)
             self.cond.notify_all()
 
     def on_clearing(self, sample) -> None:
@@ -226,23 +218,23 @@ class ConcentratorNode:
             self.stats["curves"] += 1
 
     def close(self) -> None:
-        close_all(self.s, self._entities)
+        bus.close_all(self.s, self._entities)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m dhn.aggregator.concentrator_node", description=__doc__.splitlines()[0])
-    ap.add_argument("--connect", default=env_default("ROUTER", DEFAULT_ENDPOINT), help="zenoh router endpoint")
-    ap.add_argument("--prefix", default=env_default("PREFIX", DEFAULT_PREFIX))
+    ap.add_argument("--connect", default=bus.env_default("ROUTER", bus.DEFAULT_ENDPOINT), help="zenoh router endpoint")
+    ap.add_argument("--prefix", default=bus.env_default("PREFIX", DEFAULT_PREFIX))
     ap.add_argument("--name", required=True, help="this concentrator's name (a key chunk, e.g. s0)")
     ap.add_argument("--buildings", required=True, help="its building ids, e.g. 0-249 or 0-9,20-29")
-    ap.add_argument("--bid-timeout", type=float, default=env_default("BID_TIMEOUT", 5.0, float))
+    ap.add_argument("--bid-timeout", type=float, default=bus.env_default("BID_TIMEOUT", 5.0, float))
     ap.add_argument("--run-id", default="", help="tag of the swarm run that started this process")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     try:
         return run_node(a)
     except DhnError as e:
-        return report_node_error("concentrator", e)
+        return bus.report_node_error("concentrator", e)
 
 
 def run_node(a: argparse.Namespace) -> int:
@@ -253,8 +245,8 @@ def run_node(a: argparse.Namespace) -> int:
         keys = Keys(a.prefix)
         keys.concentrator_curve(a.name)
     except ValueError as e:
-        raise NodeOptionError(f"--buildings/--name: {e}") from None
-    session, code = open_node_session("concentrator", a.connect)
+        raise bus.NodeOptionError(f"--buildings/--name: {e}") from None
+    session, code = bus.open_node_session("concentrator", a.connect)
     if session is None:
         return code
     node = ConcentratorNode(session, keys, a.name, ids, a.bid_timeout)

@@ -29,10 +29,7 @@ class RunFolderError(Exception):
 def arm_measures(run: Path) -> dict[str, dict]:
     """{arm: {saving_pct, strict_share, matched_share, M, kh_per_building_day}} of one run folder."""
     sp = run / "summary.json"
-    try:
-        s = read_summary(run)
-    except SummaryFileError as e:
-        raise RunFolderError(str(e)) from None
+    s = read_summary(run)
     b = s.get("bound")
     if not b or "arms" not in b:
         raise RunFolderError(f"{sp}: no key 'bound' with 'arms' (an fqi arbitrage run with the bound?)")
@@ -99,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps({str(r): arm_measures(r) for r in a.runs}, indent=1))
         else:
             print(table(a.runs))
-    except RunFolderError as e:
+    except (RunFolderError, SummaryFileError) as e:
         print(f"yardstick_table: error: {e}", file=sys.stderr)
         return 2
     return 0

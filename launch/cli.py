@@ -72,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_web_arguments(mo)      # --web [HOST:]PORT, --run RUN_DIR, ... (dhn/monitor/web/cli.py)
     rp = sub.add_parser("report", help="render PNG figures of a run folder")
     rp.add_argument("run_dir", type=Path)
+    rp.add_argument("--data", type=Path, default=None, metavar="DIR",
+                    help="the run's data folder, for the forecast-error table of a run with non-perfect forecasts "
+                         "(default: the one summary.json records; older runs record none)")
     po = sub.add_parser("policy", help="fitted Q-iteration policy tools")
     posub = po.add_subparsers(dest="policy_cmd", required=True)
     pf = posub.add_parser("fit", help="fit the FQI policy from a tuples file")

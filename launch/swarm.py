@@ -35,7 +35,7 @@ from dhn.aggregator.costs import thermal_price_eur_mwh
 from dhn.aggregator.plugins import check_resumable, uses_market
 from dhn.bus.security import agent_ids, format_ids
 from dhn.bus.session import ZENOH_CONFIG_ENV, wait_listening
-from dhn.engine.config import InputError, RunConfig
+from dhn.engine.config import InputError, RunConfig, compared
 from dhn.engine.inprocess import ArmResult
 from dhn.engine.options import run_config
 from dhn.engine.simulate import arm_names, make_controller, make_plant, prepare, run_summary, simulate_arm
@@ -358,7 +358,7 @@ def swarm(cfg, opt: SwarmOptions, resume: bool = False) -> dict:
     sl = slice(start_row, start_row + nq)
     lam = thermal_price_eur_mwh(inputs.price_eur_mwh[sl], scenario.chp.gas_eur_mwh, scenario.chp.eta, scenario.chp.phi)
     daily = daily_rows(main, cfg.start, cfg.days, lam, np.asarray(inputs.outdoor_c[sl]),
-                       baseline=arms["default"] if cfg.controller == "fqi" else None,
+                       baseline=arms["default"] if compared(cfg.controller) else None,
                        mpc=arms.get("mpc"), p_max_kw=scenario.chp.max_thermal_kw, band_c=cfg.band_c)
     more = run_yardsticks(cfg, scenario, inputs, start_row, arms, ctls, daily, lam, make_plant)
     summary = run_summary(cfg, "swarm", scenario, inputs, names, arms, daily, time.monotonic() - t0,

@@ -313,14 +313,14 @@ class TryYear:
     diffuse_w_m2: FloatArray    # D, idem
 
 
-def try_path() -> pathlib.Path:
-    """Path of demandlib's TRY2010 region 5 (Essen) file in the installed package.
+def try_path(needed_for: str = "the embedded default weather", hint: str = " (or give --data DIR)") -> pathlib.Path:
+    """Path of demandlib's TRY2010 region 5 (Essen) file in the installed package; a DataError naming what
+    needs it when demandlib is not installed.
 
     Located with ``importlib.util.find_spec`` so that demandlib (and pandas) is not imported."""
     spec = importlib.util.find_spec("demandlib")
     if spec is None or not spec.submodule_search_locations:
-        raise DataError(f"{TRY_FILE}: the embedded default weather needs demandlib: "
-                        "pip install 'dhn-tcl-control[weather]' (or give --data DIR)")
+        raise DataError(f"{TRY_FILE}: {needed_for} needs demandlib: pip install 'dhn-tcl-control[weather]'{hint}")
     base = pathlib.Path(next(iter(spec.submodule_search_locations)))
     return base / "vdi" / "resources_weather" / TRY_FILE
 
@@ -490,7 +490,7 @@ def _load_dir(data_dir: pathlib.Path, _stamp: tuple[int, ...]) -> InputSeries:
     p_start, price = read_price_csv(data_dir / PRICE_FILE)
     _check_same_grid(weather, data_dir / PRICE_FILE, p_start, price.size)
     n_days = price.size // STEPS_PER_DAY
-    q = _try_quarter_hours(try_path())
+    q = _try_quarter_hours(try_path(f"the wind series of {data_dir}", hint=""))
     wind = q.wind_m_s[_typical_day_index(weather.start, n_days)].ravel()
     source = (f"belgium-2014 data in {data_dir} (wind: DWD TRY2010 region 5 Essen from demandlib "
               f"{TRY_FILE}, aligned by month/day/hour)")

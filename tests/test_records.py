@@ -169,15 +169,8 @@ def test_tampered_forest_arrays_are_refused(tmp_path):
 
 def test_plant_checkpoint_continues_bit_for_bit(tmp_path):
     from dhn.agents.thermostat import Hysteresis
+    from dhn.plant_sim import checkpoint as ck
     from dhn.plant_sim.catalog import load_data_and_scenario
-    from dhn.plant_sim.checkpoint import (
-        CheckpointError,
-        PlantCheckpoints,
-        load_object_state,
-        load_plant_state,
-        object_state,
-        plant_state,
-    )
     from dhn.plant_sim.plant import Plant
     from dhn.plant_sim.recorder import QuarterRecorder
     inputs, scenario = load_data_and_scenario(None, None, 6)
@@ -196,15 +189,15 @@ def test_plant_checkpoint_continues_bit_for_bit(tmp_path):
 
     p, rec, wd = fresh()
     run(p, rec, wd, 40)
-    cp = PlantCheckpoints(tmp_path / "plant.sqlite")
-    cp.save(39, 1, {"plant": plant_state(p), "rec": rec.to_state(), "watchdog": object_state(wd),
+    cp = ck.PlantCheckpoints(tmp_path / "plant.sqlite")
+    cp.save(39, 1, {"plant": ck.plant_state(p), "rec": rec.to_state(), "watchdog": ck.object_state(wd),
                     "next_quarter": 2, "wall_s": 1.5, "stats": {"joins": 3}})
     cp.close()
     p2, rec2, wd2 = fresh()
-    step, quarter, st = PlantCheckpoints(tmp_path / "plant.sqlite", resume=True).latest(p2)
-    load_plant_state(p2, st["plant"])
+    step, quarter, st = ck.PlantCheckpoints(tmp_path / "plant.sqlite", resume=True).latest(p2)
+    ck.load_plant_state(p2, st["plant"])
     rec2.load_state(st["rec"])
-    load_object_state(wd2, st["watchdog"])
+    ck.load_object_state(wd2, st["watchdog"])
     assert (step, quarter, st["stats"]) == (39, 1, {"joins": 3}) and p2.inputs is inputs
     run(p, rec, wd, 50)
     run(p2, rec2, wd2, 50)
@@ -220,8 +213,8 @@ def test_plant_checkpoint_continues_bit_for_bit(tmp_path):
     db.execute("UPDATE checkpoints SET state = ?", (doc.replace('"air_c":', '"air_temp_c":', 1),))
     db.commit()
     db.close()
-    with pytest.raises(CheckpointError) as e:
-        PlantCheckpoints(tmp_path / "plant.sqlite", resume=True).latest(fresh()[0])
+    with pytest.raises(ck.CheckpointError) as e:
+        ck.PlantCheckpoints(tmp_path / "plant.sqlite", resume=True).latest(fresh()[0])
     _one_line_naming(e.value, "plant.sqlite")
     assert "air_temp_c" in str(e.value)
 

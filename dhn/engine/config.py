@@ -16,6 +16,17 @@ class InputError(DhnError, ValueError):
     """Bad command-line input or file; the message names the option, file or field."""
 
 
+BASELINE_CONTROLLERS = ("default", "rule", "random")
+"""Controllers that are run alone; every other one (fqi, lmpc, a user's class) is measured against the
+yardstick arms and the bound in the same run (`compared`)."""
+
+
+def compared(controller: str) -> bool:
+    """True when a run of `controller` also runs the yardstick arms (default, rule, the perfect-foresight MPC,
+    lmpc) and the per-building bound, as `--controller fqi` always has."""
+    return controller not in BASELINE_CONTROLLERS
+
+
 @dataclass
 class RunConfig:
     controller: str
@@ -36,11 +47,11 @@ class RunConfig:
     heating: str | None = None
     """The buildings' heating system, "radiator" or "floor" (`--heating`); None: the scenario's."""
     rule: bool = True
-    """fqi runs: also simulate the rule-based baseline (aggregator.rule)."""
+    """Compared runs (`compared`): also simulate the rule-based baseline (aggregator.rule)."""
     lmpc: bool = True
-    """fqi arbitrage runs: also simulate the model-based learner (aggregator.learned_mpc)."""
+    """Compared arbitrage runs of another controller: also simulate the model-based learner (aggregator.learned_mpc)."""
     bound: bool = True
-    """fqi runs: also solve the per-building perfect-foresight bound (aggregator.bound, engine.yardsticks)."""
+    """Compared runs: also solve the per-building perfect-foresight bound (aggregator.bound, engine.yardsticks)."""
     bound_matched: bool = True
     """... and its comfort-matched variants (the frontier, each arm's bound_share at its own comfort)."""
     bound_replay: bool = False

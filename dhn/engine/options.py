@@ -59,14 +59,16 @@ def add_run_options(p: argparse.ArgumentParser, out_required: bool = True) -> No
     p.add_argument("--dispatch-dt", type=float, default=60.0, help="dispatch interval, s (<= 60)")
     p.add_argument("--no-mpc", action="store_true", help="skip the perfect-foresight MPC yardstick")
     p.add_argument("--no-lmpc", action="store_true",
-                   help="fqi arbitrage runs: skip the model-based learner's arm (aggregator/learned_mpc.py)")
+                   help="arbitrage runs of fqi or your class: skip the model-based learner's arm "
+                        "(aggregator/learned_mpc.py)")
     p.add_argument("--heating", choices=("radiator", "floor"), default=None,
                    help="the buildings' heating system (default: the scenario's, radiators)")
     p.add_argument("--band", type=band_arg, default=None, metavar="LO,HI",
                    help="comfort band in C of the agents, the bound and every comfort figure (default 19.5,20.5)")
-    p.add_argument("--no-bound", action="store_true", help="fqi runs: skip the per-building perfect-foresight bound")
+    p.add_argument("--no-bound", action="store_true",
+                   help="runs of fqi, lmpc or your class: skip the per-building perfect-foresight bound")
     p.add_argument("--bound-replay", action="store_true",
-                   help="fqi arbitrage runs: replay the bound's heat schedule on the plant (one more plant run)")
+                   help="arbitrage runs with the bound: replay its heat schedule on the plant (one more plant run)")
     p.add_argument("--peak-policy", choices=PEAK_POLICIES, default=None,
                    help="peak objective: one power level per day (the paper's) or per quarter-hour "
                         "(default: quarter, the better measured; aggregator/peak.py)")

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -13,7 +14,7 @@ from dhn.aggregator.learned_mpc import LearnedMpcController
 from dhn.aggregator.mpc import MpcController, PeakMpcController
 from dhn.aggregator.plugins import ControllerError, check_controller
 from dhn.clock import QUARTER_S
-from dhn.engine.config import InputError, RunConfig, resolve_world  # noqa: F401 (dhn.engine.simulate.InputError)
+from dhn.engine.config import InputError, RunConfig, compared, resolve_world  # noqa: F401 (dhn.engine.simulate.InputError)
 from dhn.engine.inprocess import ArmResult, run_arm
 from dhn.engine.summary import TRUE_STATE_ARMS, daily_rows, information_table, write_run
 from dhn.engine.yardsticks import MidnightStates, run_yardsticks
@@ -71,7 +72,7 @@ def simulate_arm(name: str, cfg: RunConfig, scenario: Scenario, inputs, start_ro
     elif name == "mpc":
         mpc_class = PeakMpcController if cfg.objective == "peak" else MpcController
         ctl = mpc_class.for_plant(plant, inputs, band_c=cfg.band_c)
-    elif name == "default" and cfg.controller == "fqi" and cfg.bound:
+    elif name == "default" and compared(cfg.controller) and cfg.bound:
         ctl = MidnightStates(plant)   # the default, recording the midnight states the bound starts from
     else:
         ctl = make_controller(name, cfg.objective, scenario, cfg.seed, cfg.peak_policy)
@@ -93,16 +94,18 @@ def make_plant(cfg: RunConfig, scenario: Scenario, inputs, start_row: int, true_
 
 
 def arm_names(cfg: RunConfig) -> list[str]:
-    if cfg.controller != "fqi":
+    """The arms a run simulates, the run's own controller last: a baseline alone, any other controller after
+    the default, the rule, the perfect-foresight MPC and (arbitrage) lmpc, as far as they are not switched off."""
+    if not compared(cfg.controller):
         return [cfg.controller]
     arms = ["default"]
     if cfg.rule:
         arms.append("rule")
     if cfg.mpc:
         arms.append("mpc")
-    if cfg.lmpc and cfg.objective == "arbitrage":
+    if cfg.lmpc and cfg.objective == "arbitrage" and cfg.controller != "lmpc":
         arms.append("lmpc")
-    return arms + ["fqi"]
+    return arms + [cfg.controller]
 
 
 def simulate(cfg: RunConfig) -> dict:
@@ -121,7 +124,7 @@ def simulate(cfg: RunConfig) -> dict:
     lam = thermal_price_eur_mwh(inputs.price_eur_mwh[sl], scenario.chp.gas_eur_mwh, scenario.chp.eta, scenario.chp.phi)
     main = arms[names[-1]]
     daily = daily_rows(main, cfg.start, cfg.days, lam, np.asarray(inputs.outdoor_c[sl]),
-                       baseline=arms["default"] if cfg.controller == "fqi" else None,
+                       baseline=arms["default"] if compared(cfg.controller) else None,
                        mpc=arms.get("mpc"), p_max_kw=scenario.chp.max_thermal_kw, band_c=cfg.band_c)
     more = run_yardsticks(cfg, scenario, inputs, start_row, arms, controllers, daily, lam, make_plant)
     summary = run_summary(cfg, "inprocess", scenario, inputs, names, arms, daily, time.monotonic() - t0,
@@ -143,7 +146,8 @@ def run_summary(cfg: RunConfig, mode: str, scenario: Scenario, inputs, names: li
         "sim_steps": sum(a.sim_steps for a in arms.values()), "wall_time_s": wall_time_s,
         "agent_processes": agent_processes,
         "energy_balance_rel_error": max(a.balance_rel_error for a in arms.values()),
-        "data_source": inputs.source, "scenario": scenario.name,
+        "data_source": inputs.source, "data_dir": None if cfg.data is None else str(Path(cfg.data).resolve()),
+        "scenario": scenario.name,
         "network": {"total_length_m": scenario.total_length_m, "pipes": len(scenario.pipes),
                     "dn_range": [min(p.kind.dn for p in scenario.pipes), max(p.kind.dn for p in scenario.pipes)],
                     "chp_max_kw": scenario.chp.max_thermal_kw},

@@ -1,4 +1,4 @@
-"""The physical yardsticks of an fqi run, around the arms `dhn simulate` ran.
+"""The physical yardsticks of a compared run (fqi, lmpc or a user's controller), around the arms `dhn simulate` ran.
 
 - the per-building perfect-foresight bound (dhn.aggregator.bound) from the default run's midnight states:
   the least cost at each arm's own comfort, or the least daily peak;
@@ -23,6 +23,7 @@ from dhn.aggregator.bound import (
 )
 from dhn.aggregator.costs import metric_m, quarter_cost_eur
 from dhn.clock import QUARTER_H, QUARTER_S, QUARTERS_PER_DAY
+from dhn.engine.config import compared
 
 __all__ = ["SHARE_WINDOW_DAYS", "MidnightStates", "arbitrage_bound", "arbitrage_shares", "arm_comfort_kh",
            "days_to_learn", "least_loss_kw", "peak_bound_days", "replay_schedule", "run_yardsticks", "share_window"]
@@ -224,7 +225,7 @@ def run_yardsticks(cfg, scenario, inputs, start_row: int, arms: dict, controller
     days = cfg.days
     more: dict = {"band_c": [float(cfg.band_c[0]), float(cfg.band_c[1])], "heating": scenario.heating}
     _fill_arm_rows(cfg, arms, daily, lam)
-    if cfg.controller != "fqi":
+    if not compared(cfg.controller):
         return more
     w = share_window(days)
     n_b = scenario.n_buildings

@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
+from dhn.clock import QUARTERS_PER_DAY  # noqa: E402
 from dhn.physics import COMFORT_MAX_C, COMFORT_MIN_C  # noqa: E402
 
 PAPER_M_BAND = (0.6, 0.7)
@@ -68,6 +69,13 @@ def quarter_times(start: dt.datetime, q0: int, n: int, end: bool = False) -> np.
     """Datetimes of quarters q0..q0+n-1 (their starts, or their ends when `end`)."""
     off = 1 if end else 0
     return np.array([start + dt.timedelta(minutes=15 * (q0 + i + off)) for i in range(n)])
+
+
+def day_values(series: np.ndarray | None, q0: int) -> np.ndarray | None:
+    """The day of quarter-hours q0 .. q0 + 95 of a run series; None when the series is missing or ends sooner."""
+    if series is None or len(series) < q0 + QUARTERS_PER_DAY:
+        return None
+    return series[q0:q0 + QUARTERS_PER_DAY]
 
 
 def step_xy(t_start: np.ndarray, values: np.ndarray, last_end):

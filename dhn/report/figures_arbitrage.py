@@ -14,6 +14,7 @@ from dhn.report.figure_base import (
     arm_color,
     arm_label,
     clipped_scatter,
+    day_values,
     new_figure,
     no_data,
     quarter_times,
@@ -37,25 +38,25 @@ def arbitrage_overview(run) -> Figure:
     ax_par = fig.add_subplot(gs[0:2, 1])
     ax_mt = fig.add_subplot(gs[2:4, 1])
 
-    fqi = d["cost_eur"]
+    main, main_cost = run.main_arm, d["cost_eur"]
     base = d["baseline_cost_eur"]
     mpc = d["mpc_cost_eur"]
     lb = d["lower_bound_eur"]
     has_mpc = np.any(np.isfinite(mpc))
     lmpc = run.daily_cost_eur("lmpc") if "lmpc" in run.arms else None
-    _daily_cost_panel(ax_cost, days, base, fqi, mpc if has_mpc else None, lmpc, lb)
+    _daily_cost_panel(ax_cost, days, base, (main, main_cost), mpc if has_mpc else None, lmpc, lb)
     fig.suptitle(f"Energy arbitrage: daily cost, metric M, outdoor temperature\n{run.label}", fontsize=11)
-    _cumulative_cost_panel(ax_cum, days, base, fqi, mpc if has_mpc else None, lmpc)
+    _cumulative_cost_panel(ax_cum, days, base, (main, main_cost), mpc if has_mpc else None, lmpc)
 
     m = d["metric_M"]
     lims = robust_limits(m)
-    _metric_panel(ax_m, days, m, lims, mpc if has_mpc else None, base, lb)
+    _metric_panel(ax_m, days, m, lims, main, mpc if has_mpc else None, base, lb)
 
     ax_t.plot(days, d["mean_outdoor_c"], color="#17becf", marker="o", ms=3)
     ax_t.set_ylabel("mean outdoor\ntemperature [°C]")
     ax_t.set_xlabel("day of run")
 
-    _parity_panel(fig, ax_par, days, base, fqi, mpc if has_mpc else None)
+    _parity_panel(fig, ax_par, days, base, (main, main_cost), mpc if has_mpc else None)
     _metric_outdoor_panel(fig, ax_mt, days, m, d["mean_outdoor_c"], lims)
     for ax in (ax_cost, ax_cum, ax_m, ax_t, ax_par, ax_mt):
         ax.grid(alpha=0.3)
@@ -65,11 +66,13 @@ def arbitrage_overview(run) -> Figure:
     return fig
 
 
-def _daily_cost_panel(ax, days, base, fqi, mpc, lmpc, lb) -> None:
-    """Each arm's daily cost and the lower bound (`mpc`, `lmpc`: None without that arm)."""
+def _daily_cost_panel(ax, days, base, main, mpc, lmpc, lb) -> None:
+    """Each arm's daily cost and the lower bound (`main`: the run's arm and its costs; `mpc`, `lmpc`: None
+    without that arm)."""
+    name, fqi = main
     mk = dict(marker="o", ms=3, lw=1.2)
     ax.plot(days, base, color=arm_color("default"), label="default", **mk)
-    ax.plot(days, fqi, color=arm_color("fqi"), label="FQI", **mk)
+    ax.plot(days, fqi, color=arm_color(name), label=arm_label(name), **mk)
     if mpc is not None:
         ax.plot(days, mpc, color=arm_color("mpc"), label="MPC", **mk)
     if lmpc is not None:
@@ -80,19 +83,20 @@ def _daily_cost_panel(ax, days, base, fqi, mpc, lmpc, lb) -> None:
     ax.legend(fontsize=8, ncol=4, loc="best")
 
 
-def _cumulative_cost_panel(ax, days, base, fqi, mpc, lmpc) -> None:
+def _cumulative_cost_panel(ax, days, base, main, mpc, lmpc) -> None:
     """Each arm's cumulative cost (missing days count 0) and its saving against the default over the run."""
+    name, fqi = main
     def cum(y):
         return np.cumsum(np.nan_to_num(y, nan=0.0))
     ax.plot(days, cum(base), color=arm_color("default"), label="default")
-    ax.plot(days, cum(fqi), color=arm_color("fqi"), label="FQI")
+    ax.plot(days, cum(fqi), color=arm_color(name), label=arm_label(name))
     if mpc is not None:
         ax.plot(days, cum(mpc), color=arm_color("mpc"), label="MPC")
     if lmpc is not None:
         ax.plot(days, cum(lmpc), color=arm_color("lmpc"), label="learned-model MPC")
     tot_b = np.nansum(base)
     if tot_b:
-        txt = f"FQI saving: {100 * (1 - np.nansum(fqi) / tot_b):.1f} %"
+        txt = f"{arm_label(name)} saving: {100 * (1 - np.nansum(fqi) / tot_b):.1f} %"
         if mpc is not None:
             txt += f"   MPC saving: {100 * (1 - np.nansum(mpc) / tot_b):.1f} %"
         if lmpc is not None:
@@ -103,12 +107,12 @@ def _cumulative_cost_panel(ax, days, base, fqi, mpc, lmpc) -> None:
     ax.legend(fontsize=8, loc="lower right")
 
 
-def _metric_panel(ax, days, m, lims, mpc, base, lb) -> None:
+def _metric_panel(ax, days, m, lims, name, mpc, base, lb) -> None:
     """Metric M per day (clipped to `lims`), its 7-day rolling mean, the paper's band and MPC's M."""
     ax.axhspan(*PAPER_M_BAND, color="#ff7f0e", alpha=0.2, label="paper: M ≈ 0.6–0.7")
     ax.axhline(0, color="0.4", lw=0.8)
     ax.axhline(1, color="0.6", lw=0.8, ls=":")
-    clipped_scatter(ax, days, m, lims, s=14, color=arm_color("fqi"), label="M (daily)", zorder=3)
+    clipped_scatter(ax, days, m, lims, s=14, color=arm_color(name), label="M (daily)", zorder=3)
     ax.plot(days, rolling_mean(m, 7), color="k", lw=1.6, label="7-day rolling mean")
     if mpc is not None:
         m_mpc = np.array([_m(c, b, l) for c, b, l in zip(mpc, base, lb)])
@@ -118,11 +122,12 @@ def _metric_panel(ax, days, m, lims, mpc, base, lb) -> None:
     ax.legend(fontsize=7, ncol=2, loc="best")
 
 
-def _parity_panel(fig: Figure, ax, days, base, fqi, mpc) -> None:
+def _parity_panel(fig: Figure, ax, days, base, main, mpc) -> None:
     """The controller's (and MPC's) daily cost against the default's, coloured by day."""
+    name, fqi = main
     ok = np.isfinite(base) & np.isfinite(fqi)
     if ok.any():
-        sc = ax.scatter(base[ok], fqi[ok], c=days[ok], cmap="viridis", s=16, label="FQI")
+        sc = ax.scatter(base[ok], fqi[ok], c=days[ok], cmap="viridis", s=16, label=arm_label(name))
         if mpc is not None:
             okm = ok & np.isfinite(mpc)
             ax.scatter(base[okm], mpc[okm], c=days[okm], cmap="viridis", marker="s", s=12,
@@ -170,14 +175,13 @@ def power_snapshot(run, day: int, arms: list[str]) -> Figure:
     t_e = t_s[-1] + dt.timedelta(minutes=15)
     fig = new_figure()
     ax1, ax2 = fig.subplots(2, 1, sharex=True, gridspec_kw=dict(height_ratios=[1, 1.5]))
-    price = run.extra("price_eur_mwh")
-    lam = run.extra("lambda_eur_mwh")
-    if price is not None and len(price) >= q0 + QUARTERS_PER_DAY:
-        x, y = step_xy(t_s, price[q0:q0 + QUARTERS_PER_DAY], t_e)
-        ax1.plot(x, y, drawstyle="steps-post", color="#9467bd", lw=1.5, label="day-ahead electricity price")
-    if lam is not None and len(lam) >= q0 + QUARTERS_PER_DAY:
-        x, y = step_xy(t_s, lam[q0:q0 + QUARTERS_PER_DAY], t_e)
-        ax1.plot(x, y, drawstyle="steps-post", color="#8c564b", lw=1.0, ls="--",
+    price = day_values(run.extra("price_eur_mwh"), q0)
+    lam = day_values(run.extra("lambda_eur_mwh"), q0)
+    if price is not None:
+        ax1.plot(*step_xy(t_s, price, t_e), drawstyle="steps-post", color="#9467bd", lw=1.5,
+                 label="day-ahead electricity price")
+    if lam is not None:
+        ax1.plot(*step_xy(t_s, lam, t_e), drawstyle="steps-post", color="#8c564b", lw=1.0, ls="--",
                  label="effective heat price λ (CHP)")
     if price is None and lam is None:
         no_data(ax1, "no price series")
@@ -186,15 +190,13 @@ def power_snapshot(run, day: int, arms: list[str]) -> Figure:
     ax1.set_title(f"Power snapshot of day {day} ({run.date_of(day)})\n{run.label}", fontsize=11)
     costs = []
     for a in arms:
-        p = run.series(a, "chp_kw")
-        if p is None or len(p) < q0 + QUARTERS_PER_DAY:
+        p = day_values(run.series(a, "chp_kw"), q0)
+        if p is None:
             continue
-        x, y = step_xy(t_s, p[q0:q0 + QUARTERS_PER_DAY], t_e)
-        ax2.plot(x, y, drawstyle="steps-post", color=arm_color(a), lw=1.6 if a == "fqi" else 1.2,
-                 label=arm_label(a))
-        if lam is not None and len(lam) >= q0 + QUARTERS_PER_DAY:
-            sl = slice(q0, q0 + QUARTERS_PER_DAY)
-            costs.append(f"{a}: {np.sum(p[sl] / 1000 * lam[sl] * QUARTER_H):.0f} €")
+        ax2.plot(*step_xy(t_s, p, t_e), drawstyle="steps-post", color=arm_color(a),
+                 lw=1.6 if a == run.main_arm else 1.2, label=arm_label(a))
+        if lam is not None:
+            costs.append(f"{a}: {np.sum(p / 1000 * lam * QUARTER_H):.0f} €")
     if costs:
         ax2.text(0.01, 0.97, "day cost  " + "   ".join(costs), transform=ax2.transAxes, va="top", fontsize=9,
                  bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))

@@ -9,6 +9,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from dhn.clock import QUARTER_H, QUARTERS_PER_DAY
+from dhn.report import figure_base as fb
 from dhn.report.figure_base import arm_color, arm_label, band, new_figure, no_data, quarter_times, step_xy
 
 
@@ -99,20 +100,18 @@ def peak_profile(run, day: int, arms: list[str], base: str = "default") -> Figur
     ax1, ax2 = fig.subplots(2, 1, sharex=True, gridspec_kw=dict(height_ratios=[2, 1]))
     peaks = []
     for a in arms:
-        p = run.series(a, "chp_kw")
-        if p is None or len(p) < q0 + QUARTERS_PER_DAY:
+        p = fb.day_values(run.series(a, "chp_kw"), q0)
+        if p is None:
             continue
-        x, y = step_xy(t_s, p[q0:q0 + QUARTERS_PER_DAY], t_e)
-        ax1.plot(x, y, drawstyle="steps-post", color=arm_color(a), lw=1.6, label=arm_label(a))
-        peaks.append(f"{a}: {np.nanmax(p[q0:q0 + QUARTERS_PER_DAY]):.0f} kW")
-        sp = run.series(a, "setpoint_kw")
-        if sp is not None and np.any(np.isfinite(sp[q0:q0 + QUARTERS_PER_DAY])):
-            x, y = step_xy(t_s, sp[q0:q0 + QUARTERS_PER_DAY], t_e)
-            ax1.plot(x, y, drawstyle="steps-post", color=arm_color(a), lw=1.0, ls="--",
+        ax1.plot(*step_xy(t_s, p, t_e), drawstyle="steps-post", color=arm_color(a), lw=1.6, label=arm_label(a))
+        peaks.append(f"{a}: {np.nanmax(p):.0f} kW")
+        sp = fb.day_values(run.series(a, "setpoint_kw"), q0)
+        if sp is not None and np.any(np.isfinite(sp)):
+            ax1.plot(*step_xy(t_s, sp, t_e), drawstyle="steps-post", color=arm_color(a), lw=1.0, ls="--",
                      label=f"{a} setpoint")
-        m = run.series(a, "mean_air_c")
+        m = fb.day_values(run.series(a, "mean_air_c"), q0)
         if m is not None:
-            ax2.plot(quarter_times(run.start_dt, q0, QUARTERS_PER_DAY, end=True), m[q0:q0 + QUARTERS_PER_DAY],
+            ax2.plot(quarter_times(run.start_dt, q0, QUARTERS_PER_DAY, end=True), m,
                      color=arm_color(a), lw=1.4, label=f"{a}: mean air")
     flat = run.daily_mean_power_kw(base)
     if flat is not None and day < len(flat) and np.isfinite(flat[day]):

@@ -32,6 +32,7 @@ from dhn.aggregator.policy_map import (
 )
 from dhn.clock import QUARTERS_PER_DAY
 from dhn.errors import DhnError, fail
+from dhn.report.forecast_table import forecast_section
 from dhn.report.results import results, write_markdown
 from dhn.report.run_data import ReportInputError, RunData, load_run
 from dhn.report.sweep_report import render_sweep_report
@@ -131,13 +132,13 @@ def draw_figures(run: RunData, snap: int, F, w: FigureWriter) -> None:
         w.emit("tracking.png", lambda: F.tracking(run, track[0]))
     elif run.controller != "default":
         w.skip("tracking.png: no setpoint series in timeseries.npz")
-    comparison = run.controller == "fqi" and "default" in run.arms
+    comparison = run.compared
     power_arms = [x for x in ("default", "mpc", "fqi", "random") if x in run.arms] + \
                  [x for x in run.arms if x not in ("default", "mpc", "fqi", "random")]
     if run.objective == "arbitrage":
         if comparison and np.any(np.isfinite(run.daily["baseline_cost_eur"])):
             w.emit("arbitrage_overview.png", lambda: F.arbitrage_overview(run))
-        elif run.controller == "fqi":
+        elif run.compared:
             w.skip("arbitrage_overview.png: no default-controller costs in summary.json")
         if have_ts:
             w.emit("power_snapshot.png", lambda: F.power_snapshot(run, snap, power_arms))
@@ -169,8 +170,9 @@ def policy_map_maker(run: RunData, snap: int, F) -> Callable:
                                           band_c=run.band)
 
 
-def render_report(run_dir: Path, day: int | None = None, out=None, err=None) -> int:
-    """Render the figures and report.md; return the exit code (raises ReportInputError)."""
+def render_report(run_dir: Path, day: int | None = None, out=None, err=None, data: Path | None = None) -> int:
+    """Render the figures and report.md; return the exit code (raises ReportInputError). `data`: the run's data
+    folder for the forecast-error section (default: the one summary.json records)."""
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
     try:
@@ -188,6 +190,9 @@ def render_report(run_dir: Path, day: int | None = None, out=None, err=None) -> 
 
     res = results(run)
     md = write_markdown(run, res, writer.written, notes)
+    forecast = forecast_section(run.summary, run.run_dir, data)
+    if forecast:
+        md = md.rstrip("\n") + "\n\n" + "\n".join(forecast)
     rp = run.run_dir / "report.md"
     tmp = rp.with_name(".report.md.tmp")
     tmp.write_text(md)
@@ -197,11 +202,13 @@ def render_report(run_dir: Path, day: int | None = None, out=None, err=None) -> 
 
 
 def cmd_report(args) -> int:
-    """`dhn report RUN_DIR` (args.run_dir: Path; optional args.day: the snapshot day, default the last); a sweep
-    folder (with sweep.json) gets the sweep's comparison (dhn/report/sweep_report.py)."""
+    """`dhn report RUN_DIR` (args.run_dir: Path; optional args.day: the snapshot day, default the last; optional
+    args.data: the run's data folder, `--data DIR`); a sweep folder (with sweep.json) gets the sweep's comparison
+    (dhn/report/sweep_report.py)."""
     try:
         if (Path(args.run_dir) / "sweep.json").is_file():
             return render_sweep_report(Path(args.run_dir))
-        return render_report(Path(args.run_dir), getattr(args, "day", None))
+        data = getattr(args, "data", None)
+        return render_report(Path(args.run_dir), getattr(args, "day", None), data=None if data is None else Path(data))
     except DhnError as e:
         return fail(str(e), e.exit_code)

@@ -43,16 +43,16 @@ def results(run: RunData) -> dict:
     """The numbers of the results table (None where they do not apply)."""
     d, n = run.daily, run.n_days
     main = run.main_arm
-    fqi_run = main != "default" and "default" in run.arms and run.controller == "fqi"
+    compared_run = run.compared
     r = {"days": n, "arms": run.arms}
     m = d["metric_M"]
-    r["M_last7"] = _mean(m[-7:]) if fqi_run else None
-    r["M_40_80"] = _mean(m[(d["day"] >= 40) & (d["day"] < 80)]) if fqi_run and n > 40 else None
+    r["M_last7"] = _mean(m[-7:]) if compared_run else None
+    r["M_40_80"] = _mean(m[(d["day"] >= 40) & (d["day"] < 80)]) if compared_run and n > 40 else None
     cost = {a: run.daily_cost_eur(a) for a in run.arms}
     base = cost.get("default")
-    r["cost_saving_pct"] = _pct_saving(cost.get(main), base) if fqi_run else None
-    r["cost_saving_last7_pct"] = _pct_saving(cost.get(main), base, np.arange(n) >= n - 7) if fqi_run else None
-    if fqi_run and n >= 1:
+    r["cost_saving_pct"] = _pct_saving(cost.get(main), base) if compared_run else None
+    r["cost_saving_last7_pct"] = _pct_saving(cost.get(main), base, np.arange(n) >= n - 7) if compared_run else None
+    if compared_run and n >= 1:
         # the coldest days in the second half of the run (the policy has learnt something by then)
         half = np.arange(n) >= n // 2
         order = np.argsort(np.where(half, np.nan_to_num(d["mean_outdoor_c"], nan=np.inf), np.inf), kind="stable")
@@ -61,8 +61,8 @@ def results(run: RunData) -> dict:
         r["cost_saving_cold_pct"] = _pct_saving(cost.get(main), base, cold2)
         r["cold_days"] = int(cold2.sum())
     r["mpc_saving_pct"] = _pct_saving(cost.get("mpc"), base) if "mpc" in run.arms else None
-    r["peak_red_last30_pct"] = run.peak_reduction(last=30) if fqi_run else None
-    if fqi_run:
+    r["peak_red_last30_pct"] = run.peak_reduction(last=30) if compared_run else None
+    if compared_run:
         span = 50 if n >= 100 else max(1, n // 2)
         r["peak_span"] = span
         r["peak_red_first_pct"] = run.peak_reduction(first=span)
@@ -95,7 +95,7 @@ def write_markdown(run: RunData, res: dict, figures: list[Path], notes: list[str
                     f"{_fmt(max(fs) if fs else None, '.2f', ' s')} max"]
     L += ["## Results vs paper", "", "| quantity | this run | paper |", "|---|---|---|"]
     L.append(f"| days simulated | {res['days']} | up to 80 (arbitrage), 100+ (peak shaving) |")
-    compared = run.controller == "fqi" and "default" in run.arms
+    compared = run.compared
     if not compared:
         L.append(f"| comparison with the default controller | n/a ({run.controller} run: no yardstick arms) | "
                  "the paper compares FQI with the default controller |")

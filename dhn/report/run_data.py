@@ -167,6 +167,11 @@ class RunData:
     def main_arm(self) -> str:
         return self.arms[-1] if self.arms else self.controller
 
+    @property
+    def compared(self) -> bool:
+        """A run of a controller measured against the default (and the other yardstick arms) in the same run."""
+        return self.main_arm != "default" and "default" in self.arms
+
     def has_setpoints(self, arm: str) -> bool:
         sp = self.series(arm, "setpoint_kw")
         return sp is not None and bool(np.any(np.isfinite(sp)))
@@ -279,7 +284,7 @@ def load_run(run_dir: Path) -> RunData:
                       if a in ("default", "mpc") else 9)
         if not arms:
             c = summary.get("controller")
-            arms = (["default", c] if c == "fqi" else [c]) if isinstance(c, str) else []
+            arms = (["default", c] if c not in ("default", "rule", "random") else [c]) if isinstance(c, str) else []
     tuples = None
     up = run_dir / "tuples.npz"
     if up.is_file():
