@@ -257,7 +257,9 @@ class FittedQIteration(BaseEstimator):
                 'within the episode); use strategy="full" for problems without one'
             )
 
-    def _extra_trees(self, rs, Z, y, min_samples_leaf, n_jobs):
+    def extra_trees(self, rs, Z, y, min_samples_leaf, n_jobs):
+        """Extension point: one fitted ``ExtraTreesRegressor`` of this estimator's settings on ``(Z, y)`` with
+        the given leaf size, its randomness drawn from ``rs``, set to predict on one thread."""
         # sklearn's threaded forest fit resets the process-wide warning filters from each worker
         # (a scikit-learn bug): two workers at once can leave them emptied for good, and every later
         # task then warns that `delayed` was used without `Parallel`.  Fitting inside catch_warnings puts
@@ -275,14 +277,15 @@ class FittedQIteration(BaseEstimator):
         # predict single-threaded per row chunk (see _predict): bitwise reproducible
         return model.set_params(n_jobs=1)
 
-    def _fit_forest(self, rs, Z, y):
-        """A fresh ``ExtraTreesRegressor`` on ``(Z, y)``, set up for deterministic prediction
-        (with ``baseline_leaf``: a state-only one plus one on the residual, see :class:`Additive`)."""
+    def fit_forest(self, rs, Z, y):
+        """Extension point (override to change the regression): a fresh ``ExtraTreesRegressor`` on ``(Z, y)``,
+        set up for deterministic prediction (with ``baseline_leaf``: a state-only one plus one on the residual,
+        see :class:`Additive`)."""
         n_jobs = self.n_jobs if Z.shape[0] >= _PARALLEL_MIN_SAMPLES else 1
         if self.baseline_leaf is None:
-            return self._extra_trees(rs, Z, y, self.min_samples_leaf, n_jobs)
-        base = self._extra_trees(rs, Z[:, :-1], y, self.baseline_leaf, n_jobs)
-        residual = self._extra_trees(rs, Z, y - self._predict(base, Z[:, :-1]), self.min_samples_leaf, n_jobs)
+            return self.extra_trees(rs, Z, y, self.min_samples_leaf, n_jobs)
+        base = self.extra_trees(rs, Z[:, :-1], y, self.baseline_leaf, n_jobs)
+        residual = self.extra_trees(rs, Z, y - self._predict(base, Z[:, :-1]), self.min_samples_leaf, n_jobs)
         return Additive(base, residual)
 
     def _predict(self, model, Z):
@@ -316,7 +319,7 @@ class FittedQIteration(BaseEstimator):
                 y_new[boot] += self.gamma * q_next.min(axis=1)
             change = float(np.max(np.abs(y_new - y)))
             y = y_new
-            model = self._fit_forest(rs, Z, y)
+            model = self.fit_forest(rs, Z, y)
             done += 1
             if self.tol is not None and change < self.tol:
                 break
@@ -369,13 +372,13 @@ class FittedQIteration(BaseEstimator):
 
         if self.strategy == "full":
             # Q_0 = 0: the first targets are the costs
-            model = self._fit_forest(rs, Z, C_fit)
+            model = self.fit_forest(rs, Z, C_fit)
             model, y, done = self._iterate(rs, Z, C_fit, X_next, boot, C_fit.copy(), model, self.n_iterations - 1,
                                            known_next)
             done += 1
         else:
             y, swept = self._backward_sweep(rs, X, Z, C_fit, X_next, boot, known_next)
-            model = self._fit_forest(rs, Z, y)
+            model = self.fit_forest(rs, Z, y)
             model, y, done = self._iterate(rs, Z, C_fit, X_next, boot, y, model, self.n_refine, known_next)
             done += swept
         self.estimator_ = model
@@ -441,7 +444,7 @@ class FittedQIteration(BaseEstimator):
                 raise ValueError(f"length mismatch: X has {n} rows but cost_measure has {m.shape[0]}")
             _check_finite("cost_measure", m)
             # Q = r(x) M(x, u) + W(x, u): M fitted once; the iterations regress only W (on the rest of the cost)
-            self.measure_estimator_ = self._fit_forest(rs, Z, m)
+            self.measure_estimator_ = self.fit_forest(rs, Z, m)
             Xb = X_next[boot]
             known_next = np.zeros((0, self.actions_.size))
             if Xb.shape[0]:

@@ -3,7 +3,7 @@
 
 Built on the public learner (aggregator.controllers.FqiArbitrage, fit_arbitrage_q, fqi_estimator,
 aggregator.fqi.FittedQIteration); `PerActionFqi` overrides FittedQIteration's per-ensemble fit hook
-(`_fit_forest`, calling the shipped `_extra_trees`), for which the estimator has no public hook.
+(`fit_forest`, calling the shipped `extra_trees`), the estimator's public extension points.
 """
 from __future__ import annotations
 
@@ -59,20 +59,20 @@ class PerActionTrees:
 class PerActionFqi(FittedQIteration):
     """FittedQIteration whose global ensembles are fitted per action (--per-action); the sweep's stay pooled."""
 
-    def _fit_forest(self, rs, Z, y):
+    def fit_forest(self, rs, Z, y):
         n_jobs = self.n_jobs
         if self.baseline_leaf is None:
             return self._per_action(rs, Z, y, n_jobs)
-        base = self._extra_trees(rs, Z[:, :-1], y, self.baseline_leaf, n_jobs)
+        base = self.extra_trees(rs, Z[:, :-1], y, self.baseline_leaf, n_jobs)
         return Additive(base, self._per_action(rs, Z, y - mean_of_trees(base, Z[:, :-1]), n_jobs))
 
     def _per_action(self, rs, Z, y, n_jobs):
-        pooled = self._extra_trees(rs, Z, y, self.min_samples_leaf, n_jobs)
+        pooled = self.extra_trees(rs, Z, y, self.min_samples_leaf, n_jobs)
         by_action = {}
         for a in np.unique(Z[:, -1]):
             rows = Z[:, -1] == a
             if rows.sum() >= 5 * self.min_samples_leaf:
-                by_action[float(a)] = self._extra_trees(rs, Z[rows, :-1], y[rows], self.min_samples_leaf, n_jobs)
+                by_action[float(a)] = self.extra_trees(rs, Z[rows, :-1], y[rows], self.min_samples_leaf, n_jobs)
         return PerActionTrees(by_action, pooled)
 
 
