@@ -15,12 +15,17 @@ the future rows of the plan; its past (the model's fit and its advance from quar
 weather of the quarters gone by as measured: the outdoor temperature of the readings, and the irradiance
 and wind of the run's data at those quarters, which count as measured. The first `warmup_days` it runs the
 rule (aggregator.rule), whose all-or-nothing schedule excites the model well.
+
+`to_state`/`load_state` record and put back everything its decisions depend on (aggregator.learned_mpc_state),
+so `dhn swarm --resume` continues it. Its model is `response_model`, not `model`: the swarm's journal puts a
+controller's `model` back from its policy table, which holds fitted Q-iterations only.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from dhn.aggregator.controllers import QUARTERS_PER_DAY, DayContext, DefaultController, QuarterInfo
+from dhn.aggregator.learned_mpc_state import controller_state, load_controller_state
 from dhn.aggregator.mpc import DEFAULT_BAND_C, SLACK_EUR_PER_K_QUARTER, solve_lp
 from dhn.aggregator.response_model import FilterBankModel, Weather
 from dhn.aggregator.rule import RuleController
@@ -37,7 +42,6 @@ class LearnedMpcController(DefaultController):
     name = "lmpc"
     uses_market = True
     features = MEASURED_FEATURES
-    HEAVY_STATE = ("model", "warmup", "info")
 
     def __init__(self, p_max_kw: float, band_c: tuple[float, float] = DEFAULT_BAND_C, warmup_days: int = WARMUP_DAYS,
                  u_max_frac: float = 0.95, slack_eur_per_kq: float = SLACK_EUR_PER_K_QUARTER,
@@ -63,7 +67,7 @@ class LearnedMpcController(DefaultController):
         self.u_max_kw = float(u_max_frac) * self.p_max_kw
         self.slack = float(slack_eur_per_kq)
         self.warmup = RuleController(p_max_kw, "arbitrage")
-        self.model: FilterBankModel | None = None
+        self.response_model: FilterBankModel | None = None
         self.info: QuarterInfo | None = None
         self.day = 0
         self.rows: list[int] = []
@@ -82,6 +86,15 @@ class LearnedMpcController(DefaultController):
         """The learner for this freshly built plant: its CHP's limit (no building parameter is read; `inputs`
         is not read either: the weather and the prices come from the aggregator's logic)."""
         return cls(plant.scenario.chp.max_thermal_kw, **kw)
+
+    def to_state(self) -> dict:
+        """Everything its future decisions depend on, as plain values and arrays (aggregator.learned_mpc_state)."""
+        return controller_state(self)
+
+    def load_state(self, state: dict) -> None:
+        """Put `to_state` output back into a controller built with the same arguments (LearnedMpcStateError,
+        naming the key, for a state that is incomplete, damaged or of another configuration)."""
+        load_controller_state(self, state)
 
     def _held(self, outdoor_c, solar_w_m2, wind_m_s) -> Weather:
         """Weather rows with the dropped inputs held at zero."""
@@ -116,7 +129,7 @@ class LearnedMpcController(DefaultController):
 
     def setpoint_kw(self, quarter: int, x: np.ndarray) -> float:
         """Plan the horizon on the model refitted last midnight; the first quarter's power is the setpoint."""
-        m = self.model
+        m = self.response_model
         if m is None:
             return self.warmup.setpoint_kw(quarter, x)
         info = self.info
@@ -141,10 +154,10 @@ class LearnedMpcController(DefaultController):
         self.air_c.append(float(x[1]))
         self.power_kw.append(float(power_kw))
         self.last_air_c = float(x_next[1])
-        if self.model is not None:
+        if self.response_model is not None:
             row = np.array([self.rows[-1]])
-            self.model.advance(power_kw, self._held(np.array([outdoor_c]), np.array([solar_w_m2]),
-                                                    np.array([wind_m_s])), row % QUARTERS_PER_DAY)
+            weather = self._held(np.array([outdoor_c]), np.array([solar_w_m2]), np.array([wind_m_s]))
+            self.response_model.advance(power_kw, weather, row % QUARTERS_PER_DAY)
         if self.log and self.log[-1]["row"] == self.rows[-1]:
             self.log[-1]["air_c"] = self.last_air_c
 
@@ -154,9 +167,9 @@ class LearnedMpcController(DefaultController):
         rows = np.asarray(self.rows)
         past = self._held(np.asarray(self.past_outdoor_c), np.asarray(self.past_solar_w_m2).reshape(-1, 4),
                           np.asarray(self.past_wind_m_s))
-        self.model = FilterBankModel(**self.model_kw).fit(np.r_[self.air_c, self.last_air_c],
-                                                          np.asarray(self.power_kw), past, rows % QUARTERS_PER_DAY)
-        self.fit_log.append({"day": self.day, "one_step_rmse_c": self.model.rmse_c_, "fit_s": 0.0})
+        self.response_model = FilterBankModel(**self.model_kw).fit(
+            np.r_[self.air_c, self.last_air_c], np.asarray(self.power_kw), past, rows % QUARTERS_PER_DAY)
+        self.fit_log.append({"day": self.day, "one_step_rmse_c": self.response_model.rmse_c_, "fit_s": 0.0})
 
     def stats(self) -> dict:
         err = [r["air_c"] - r["pred_air_c"] for r in self.log if "air_c" in r]

@@ -33,8 +33,8 @@ CONSTRUCTOR_KEYWORDS = ("p_max_kw", "seed", "objective")
 """What a user's constructor may take: the CHP's largest heat output (kW), the run's seed, "arbitrage" or "peak"."""
 ARBITRAGE_ONLY = ("lmpc",)
 """Shipped controllers that plan on prices only (no peak objective)."""
-NOT_RESUMABLE = {"lmpc": "its learned model and warm-up rule are not in the journal"}
-"""Shipped controllers `dhn swarm --resume` refuses, and why."""
+NOT_RESUMABLE: dict[str, str] = {}
+"""Shipped controllers `dhn swarm --resume` refuses, and why (none: every shipped one records its state)."""
 INTERFACE_DOC = "docs/INTERFACES.md, 'Your own controller'"
 
 

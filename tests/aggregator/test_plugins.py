@@ -94,14 +94,18 @@ class Resumable(CheapHeat):
         self.cheap, self.quarters = state["cheap"], state["quarters"]
 
 
-class Thermostats:
+class Idle:
+    """Not a controller (no name, no setpoint): the begin_day of Thermostats and NoEnd."""
+
+    def begin_day(self, ctx, x_day):
+        pass
+
+
+class Thermostats(Idle):
     """No market: every building on its thermostat, as the default controller."""
 
     name = "thermostats"
     uses_market = False
-
-    def begin_day(self, ctx, x_day):
-        pass
 
     def setpoint_kw(self, quarter, x):
         return None
@@ -111,17 +115,6 @@ class Thermostats:
 
     def end_day(self, peak_kw, x_next_day):
         pass
-
-
-class NoEnd:
-    name = "no-end"
-    uses_market = True
-
-    def begin_day(self, ctx, x_day):
-        pass
-
-    def setpoint_kw(self, quarter, x):
-        return 0.0
 
 
 class Nameless(Thermostats):
@@ -152,6 +145,14 @@ class Everything(Thermostats):
 class Broken(Thermostats):
     def __init__(self):
         raise RuntimeError("no licence")
+
+
+class NoEnd(Idle):
+    name = "no-end"
+    uses_market = True
+
+    def setpoint_kw(self, quarter, x):
+        return 0.0
 
 
 def not_a_class():
@@ -295,7 +296,7 @@ def test_the_wrapper_checks_setpoints_and_forwards_observe(user_module):
 
 
 def test_resume_needs_to_state_and_load_state(user_module, tmp_path):
-    assert all(resumable(n) for n in ("default", "random", "rule", "fqi")) and not resumable("lmpc")
+    assert all(resumable(n) for n in ("default", "random", "rule", "fqi", "lmpc"))   # lmpc: its own to_state
     assert resumable(f"{user_module}:Resumable") and not resumable(f"{user_module}:CheapHeat")
     scenario = load_default_scenario(4)
     ok = make_controller(f"{user_module}:Resumable", "arbitrage", scenario, 0)
@@ -308,12 +309,12 @@ def test_resume_needs_to_state_and_load_state(user_module, tmp_path):
     with pytest.raises(ControllerResumeError) as e:
         plain.load_state({})
     _one_line(e.value, "--resume", "CheapHeat", "to_state")
-    for name in (f"{user_module}:CheapHeat", "lmpc"):
-        cfg = RunConfig(controller=name, objective="arbitrage", days=1, start=dt.date(2014, 1, 1),
-                        out=tmp_path / "run", buildings=4, progress=False)
-        with pytest.raises(ControllerResumeError) as e:
-            swarm(cfg, SwarmOptions(), resume=True)     # refused before any process starts
-        _one_line(e.value, "--resume", name, "cannot be resumed")
+    name = f"{user_module}:CheapHeat"
+    cfg = RunConfig(controller=name, objective="arbitrage", days=1, start=dt.date(2014, 1, 1),
+                    out=tmp_path / "run", buildings=4, progress=False)
+    with pytest.raises(ControllerResumeError) as e:
+        swarm(cfg, SwarmOptions(), resume=True)     # refused before any process starts
+    _one_line(e.value, "--resume", name, "cannot be resumed")
     assert not (tmp_path / "run").exists()
 
 
@@ -350,15 +351,20 @@ def test_the_bus_carries_a_user_controllers_name():
 # ---------------------------------------------------------------------------------------------- runs
 def test_a_shipped_class_named_as_a_users_runs_as_the_shipped_one(tmp_path):
     """The wrapper and the constructor convention change nothing: `dhn.aggregator.rule:RuleController` through
-    the plugin path gives the daily rows of `--controller rule`."""
+    the plugin path gives the daily rows of `--controller rule` in the run's own columns (the plugin run, a
+    compared one, also fills the yardstick columns; without the bound, the MPC and lmpc here, to stay light)."""
     rows = {}
     for name in ("rule", "dhn.aggregator.rule:RuleController"):
         out = tmp_path / name.replace(":", "_")
         simulate(RunConfig(controller=name, objective="arbitrage", days=1, start=dt.date(2014, 1, 1), out=out,
-                           buildings=4, progress=False))
-        rows[name] = [{k: v for k, v in row.items() if k != "rule_cost_eur"}   # a rule run's own cost there
-                      for row in json.loads((out / "summary.json").read_text())["daily"]]
-    assert rows["rule"] == rows["dhn.aggregator.rule:RuleController"]
+                           buildings=4, progress=False, mpc=False, lmpc=False, bound=False))
+        rows[name] = json.loads((out / "summary.json").read_text())["daily"]
+    own = [k for k, v in rows["rule"][0].items() if v is not None and k != "rule_cost_eur"]
+    assert "cost_eur" in own and "comfort_violation_kh" in own
+    assert [{k: r[k] for k in own} for r in rows["rule"]] == \
+        [{k: r[k] for k in own} for r in rows["dhn.aggregator.rule:RuleController"]]
+    compared = rows["dhn.aggregator.rule:RuleController"][0]
+    assert compared["baseline_cost_eur"] is not None and compared["rule_cost_eur"] == rows["rule"][0]["cost_eur"]
 
 
 def test_the_sweep_takes_user_controllers(user_module, tmp_path):
@@ -385,7 +391,10 @@ def test_dhn_simulate_runs_a_user_controller_and_refuses_bad_ones(tmp_path):
              "--quiet", "--out", "run")
     assert r.returncode == 0, r.stderr
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
-    assert s["controller"] == "my_controllers:CheapHeat" and s["arms"] == ["my_controllers:CheapHeat"]
+    assert s["controller"] == "my_controllers:CheapHeat"
+    assert s["arms"] == ["default", "rule", "mpc", "lmpc", "my_controllers:CheapHeat"]     # measured like fqi
+    assert set(s["bound_share"]) == set(s["arms"]) and s["information"]["my_controllers:CheapHeat"]["states"] \
+        == "measured" and s["information"]["bound"]["forecast"] == "perfect"
     assert len(s["daily"]) == 1 and s["daily"][0]["heat_mwh"] > 0 and s["daily"][0]["tracking_rmse_kw"] is not None
     for name, words in (("my_controllers.CheapHeat", "with a colon"), ("no_such_mod:CheapHeat", "cannot import"),
                         ("my_controllers:NoEnd", "missing methods end_quarter, end_day")):
