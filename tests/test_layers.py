@@ -23,25 +23,26 @@ def _copy_sources(tmp_path: Path) -> Path:
     return tmp_path
 
 
-def test_an_upward_import_breaks_the_contract(tmp_path):
+def _violations_with(tmp_path: Path, path: str, addition: str) -> list[str]:
+    """What the contract newly reports on a copy of the sources in tmp_path with `addition` appended to the file
+    `path` (relative to the repository)."""
     repo = _copy_sources(tmp_path)
-    physics = repo / "dhn" / "physics.py"
-    physics.write_text(physics.read_text() + "\nfrom dhn.engine.config import RunConfig  # noqa\n")
-    broken = _new_violations(repo)
+    edited = repo / path
+    edited.write_text(edited.read_text() + addition)
+    return _new_violations(repo)
+
+
+def test_an_upward_import_breaks_the_contract(tmp_path):
+    broken = _violations_with(tmp_path, "dhn/physics.py", "\nfrom dhn.engine.config import RunConfig  # noqa\n")
     assert len(broken) == 1 and "dhn.physics (layer 1) imports dhn.engine.config (layer 5" in broken[0]
 
 
 def test_siblings_of_the_top_layers_stay_independent(tmp_path):
-    repo = _copy_sources(tmp_path)
-    env = repo / "dhn" / "gym" / "env.py"
-    env.write_text(env.read_text() + "\nimport dhn.report.figures  # noqa\n")
-    broken = _new_violations(repo)
+    broken = _violations_with(tmp_path, "dhn/gym/env.py", "\nimport dhn.report.figures  # noqa\n")
     assert len(broken) == 1 and "dhn.gym and dhn.report are independent" in broken[0]
 
 
 def test_an_import_inside_a_function_is_refused(tmp_path):
-    repo = _copy_sources(tmp_path)
-    bids = repo / "agents" / "bids.py"
-    bids.write_text(bids.read_text() + "\n\ndef _late():\n    from dhn.physics import COMFORT_MIN_C  # noqa\n")
-    broken = _new_violations(repo)
+    broken = _violations_with(tmp_path, "agents/bids.py",
+                              "\n\ndef _late():\n    from dhn.physics import COMFORT_MIN_C  # noqa\n")
     assert len(broken) == 1 and "dhn.agents.bids imports dhn.physics inside a function" in broken[0]

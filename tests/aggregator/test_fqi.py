@@ -121,24 +121,23 @@ def test_not_fitted():
         FittedQIteration().q_values(np.zeros((1, 2)))
 
 
-@pytest.mark.parametrize("strategy", ["full", "backward"])
-def test_deterministic_for_fixed_random_state(strategy):
+def _toy_q(strategy, **kw):
+    """Q on every (t, soc) of a 10-tree toy_model(strategy, **kw) fitted to 600 toy transitions (seed 1)."""
     X, U, C, XN = toy_data(600, seed=1)
     grid = np.array([[t, s] for t in range(H) for s in range(S_MAX + 1)], float)
-    q1 = toy_model(strategy, random_state=7, n_estimators=10).fit(X, U, C, XN).q_values(grid)
-    q2 = toy_model(strategy, random_state=7, n_estimators=10).fit(X, U, C, XN).q_values(grid)
-    np.testing.assert_array_equal(q1, q2)
-    q3 = toy_model(strategy, random_state=8, n_estimators=10).fit(X, U, C, XN).q_values(grid)
-    assert not np.array_equal(q1, q3)
+    return toy_model(strategy, n_estimators=10, **kw).fit(X, U, C, XN).q_values(grid)
+
+
+@pytest.mark.parametrize("strategy", ["full", "backward"])
+def test_deterministic_for_fixed_random_state(strategy):
+    q1 = _toy_q(strategy, random_state=7)
+    np.testing.assert_array_equal(q1, _toy_q(strategy, random_state=7))
+    assert not np.array_equal(q1, _toy_q(strategy, random_state=8))
 
 
 @pytest.mark.parametrize("strategy", ["full", "backward"])
 def test_n_jobs_does_not_change_result(strategy):
-    X, U, C, XN = toy_data(600, seed=1)
-    grid = np.array([[t, s] for t in range(H) for s in range(S_MAX + 1)], float)
-    q1 = toy_model(strategy, n_estimators=10, n_jobs=1).fit(X, U, C, XN).q_values(grid)
-    q2 = toy_model(strategy, n_estimators=10, n_jobs=2).fit(X, U, C, XN).q_values(grid)
-    np.testing.assert_array_equal(q1, q2)
+    np.testing.assert_array_equal(_toy_q(strategy, n_jobs=1), _toy_q(strategy, n_jobs=2))
 
 
 # ------------------------------------------------------------------ baseline

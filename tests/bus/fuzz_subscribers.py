@@ -8,6 +8,8 @@ checks that together they cover every subscription the nodes declare.
 from __future__ import annotations
 
 import collections
+import copy
+import datetime as dt
 from collections.abc import Callable
 from types import SimpleNamespace
 
@@ -19,6 +21,9 @@ from hypothesis import strategies as st
 from dhn.bus import messages as bus
 from dhn.bus.keys import Keys
 from dhn.bus.messages import VERSION
+from dhn.plant_sim.catalog import load_data_and_scenario
+from dhn.plant_sim.data import InputSeries
+from dhn.plant_sim.scenario import Scenario
 from tests.bus.fuzz_messages import BAD_IDS, FUZZ, N_STEPS, PREFIX, N, malformed, pack, print_seen, valid
 
 
@@ -83,6 +88,21 @@ class FakeSession:
 
 NodeUnderTest = tuple[object, FakeSession, Callable[[], dict]]
 """(node, the session it declared on, state(): a deep copy of what a dropped sample must leave untouched)"""
+
+
+def locked_copy(lock, read: Callable[[], dict]) -> Callable[[], dict]:
+    """The state() of a NodeUnderTest: a deep copy of read(), taken holding the node's `lock`."""
+    def state() -> dict:
+        with lock:
+            return copy.deepcopy(read())
+    return state
+
+
+def first_day() -> tuple[InputSeries, Scenario, int]:
+    """(inputs, scenario, row) the plant and the aggregator are fuzzed on: the embedded default data and scenario
+    of N buildings, and the row of 1 January 2014."""
+    inputs, scenario = load_data_and_scenario(None, None, N)
+    return inputs, scenario, inputs.row_of(dt.date(2014, 1, 1))
 
 
 def zsample(payload: bytes | None, key: str, put: bool = True):
@@ -195,7 +215,7 @@ def drop_one_bad_sample(under_test: NodeUnderTest, name: str, key: str, label: s
     seen[("malformed samples", f"{name}/{label}", why.split(":")[0])] += 1
 
 
-def node_fuzz_tests(name: str, build_node: Callable[[], NodeUnderTest]):
+def node_tests(name: str, build_node: Callable[[], NodeUnderTest]):
     """What every node's fuzz module shares, for it to bind at module level: (its SUBSCRIBERS rows, the counter of
     what was sent, the fixture printing it at the end, the module-scoped `node` fixture, the test feeding one bad
     sample to each of its subscriptions)."""

@@ -75,6 +75,17 @@ def _finish(procs: Procs, plant, agg, timeout_s: float = 240.0) -> None:
     assert agg.returncode == 0, f"aggregator exit {agg.returncode}:\n{procs.tail('aggregator')}"
 
 
+def _stop(tmp_path, procs: Procs, obs: Observer | None, *sessions) -> None:
+    """Close the observer and any other bus sessions, keep the observer's record (tmp_path/observer.npz), stop every
+    process: the `finally` of each fault run."""
+    for o in (obs, *sessions):
+        if o is not None:
+            o.close()
+    if obs is not None:
+        obs.dump(tmp_path / "observer.npz")
+    procs.stop_all()
+
+
 # ---------------------------------------------------------------------------------------------- agents killed
 def test_killed_agents_run_on_the_watchdog_and_new_agents_take_over(tmp_path):
     """SIGKILL one agent process, later 10 % of them at once, mid-run; fresh `python -m dhn.agents.node` processes
@@ -127,10 +138,7 @@ def test_killed_agents_run_on_the_watchdog_and_new_agents_take_over(tmp_path):
                 new_hosts.update({b: name for b in procs.hosted(name).values()})
         time.sleep(0.5)
     finally:
-        if obs is not None:
-            obs.close()
-            obs.dump(tmp_path / "observer.npz")
-        procs.stop_all()
+        _stop(tmp_path, procs, obs)
     assert sorted(new_hosts) == sorted(one + tenth), new_hosts
     for name, p in procs.procs:
         if name.startswith("agent-new"):
@@ -229,12 +237,7 @@ def test_router_killed_and_restarted_every_node_reconnects(tmp_path):
         sub.undeclare()
         time.sleep(0.5)
     finally:
-        for o in (obs, probe):
-            if o is not None:
-                o.close()
-        if obs is not None:
-            obs.dump(tmp_path / "observer.npz")
-        procs.stop_all()
+        _stop(tmp_path, procs, obs, probe)
     rec = load(tmp_path / "plant.npz")
     st, agg_st = rec["stats"], load(tmp_path / "aggregator.npz")["stats"]
     assert rec["sim_steps"] == STEPS
@@ -341,10 +344,7 @@ def test_agents_cut_off_in_a_network_namespace_fall_back_and_reconnect(tmp_path)
             ns_rc = ns_agents.wait(30)
             time.sleep(0.5)
         finally:
-            if obs is not None:
-                obs.close()
-                obs.dump(tmp_path / "observer.npz")
-            procs.stop_all()
+            _stop(tmp_path, procs, obs)
         left_in_ns = ns.pids()
     assert not NetNs.leftovers(ns), "namespace or veth left behind"
     assert not left_in_ns, left_in_ns

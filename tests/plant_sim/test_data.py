@@ -66,6 +66,13 @@ def assert_located(exc: pytest.ExceptionInfo[DataError], name: str, row: int, co
     assert "\n" not in msg
 
 
+def assert_inputs_refused(d: Path, name: str, row: int, column: str, phrase: str) -> None:
+    """load_inputs(d) raises a DataError located as assert_located checks."""
+    with pytest.raises(DataError) as exc:
+        load_inputs(d)
+    assert_located(exc, name, row, column, phrase)
+
+
 def setcell(rows: Rows, j: int, k: int, value: str) -> Rows:
     rows[j][k] = value
     return rows
@@ -284,10 +291,7 @@ WEATHER_CASES: list[tuple[str, Mut, int, str, str]] = [
 
 @pytest.mark.parametrize("label,mutate,row,column,phrase", WEATHER_CASES, ids=[c[0] for c in WEATHER_CASES])
 def test_bad_weather_file(tmp_path: Path, label: str, mutate: Mut, row: int, column: str, phrase: str) -> None:
-    d = make_dir(tmp_path, weather=mutate(weather_rows()))
-    with pytest.raises(DataError) as exc:
-        load_inputs(d)
-    assert_located(exc, W, row, column, phrase)
+    assert_inputs_refused(make_dir(tmp_path, weather=mutate(weather_rows())), W, row, column, phrase)
 
 
 PRICE_CASES: list[tuple[str, Mut, int, str, str]] = [
@@ -295,9 +299,9 @@ PRICE_CASES: list[tuple[str, Mut, int, str, str]] = [
     ("nan", lambda r: setcell(r, 8, 1, "NaN"), 10, "price_BE", "NaN"),
     ("absurd price", lambda r: setcell(r, 12, 1, "35.2"), 14, "price_BE", "absurd"),
     ("absurd negative", lambda r: setcell(r, 13, 1, "-6"), 15, "price_BE", "absurd"),
+    ("length mismatch", lambda r: r[:96], 98, "datetime_be", "length mismatch"),
     ("gap", lambda r: r[:3] + r[4:], 5, "datetime_be", "gap"),
     ("non-monotonic", lambda r: r[:100] + [r[101], r[100]] + r[102:], 103, "datetime_be", "non-monotonic"),
-    ("length mismatch", lambda r: r[:96], 98, "datetime_be", "length mismatch"),
     ("start mismatch", lambda r: [[ts, v] for ts, (_, v) in zip(_stamps(192, "2014-01-02 00:00:00"), r)],
      2, "datetime_be", "starts 2014-01-02"),
 ]
@@ -305,17 +309,12 @@ PRICE_CASES: list[tuple[str, Mut, int, str, str]] = [
 
 @pytest.mark.parametrize("label,mutate,row,column,phrase", PRICE_CASES, ids=[c[0] for c in PRICE_CASES])
 def test_bad_price_file(tmp_path: Path, label: str, mutate: Mut, row: int, column: str, phrase: str) -> None:
-    d = make_dir(tmp_path, prices=mutate(price_rows()))
-    with pytest.raises(DataError) as exc:
-        load_inputs(d)
-    assert_located(exc, P, row, column, phrase)
+    assert_inputs_refused(make_dir(tmp_path, prices=mutate(price_rows())), P, row, column, phrase)
 
 
 def test_longer_prices_than_weather(tmp_path: Path) -> None:
-    d = make_dir(tmp_path, weather=weather_rows(1), prices=price_rows(2))
-    with pytest.raises(DataError) as exc:
-        load_inputs(d)
-    assert_located(exc, P, 98, "datetime_be", "length mismatch")
+    assert_inputs_refused(make_dir(tmp_path, weather=weather_rows(1), prices=price_rows(2)), P, 98, "datetime_be",
+                          "length mismatch")
 
 
 @pytest.mark.parametrize("missing", [W, P])

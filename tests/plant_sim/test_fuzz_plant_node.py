@@ -4,7 +4,6 @@ nothing escapes, exactly one count per sample, the node's state untouched; valid
 """
 from __future__ import annotations
 
-import copy
 import datetime as dt
 from types import SimpleNamespace
 
@@ -14,57 +13,43 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dhn.bus.messages import VERSION, decode, encode
-from dhn.plant_sim.catalog import load_data_and_scenario
 from dhn.plant_sim.node import PlantNode
 from dhn.plant_sim.plant import Plant
-from tests.bus.fuzz_messages import FUZZ, N_STEPS, N, malformed, pack
-from tests.bus.fuzz_subscribers import (
-    FakeSession,
-    K,
-    NodeUnderTest,
-    assert_dropped_once,
-    node_fuzz_tests,
-    valid_clearing,
-    zsample,
-)
+from tests.bus import fuzz_subscribers as fz
+from tests.bus.fuzz_messages import FUZZ, N_STEPS, malformed, pack
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("test_fuzz_plant_node")]
 NODE = "plant"
 
 
-def build_node() -> NodeUnderTest:
+def build_node() -> fz.NodeUnderTest:
     """The plant node of N buildings for one day on an in-memory session, declared as over zenoh."""
-    inputs, scenario = load_data_and_scenario(None, None, N)
-    row = inputs.row_of(dt.date(2014, 1, 1))
-    s = FakeSession()
-    plant = PlantNode(s, K, Plant(scenario, inputs, row, seed=0, dt_s=60.0), days=1, dispatch_dt_s=60.0,
+    inputs, scenario, row = fz.first_day()
+    s = fz.FakeSession()
+    plant = PlantNode(s, fz.K, Plant(scenario, inputs, row, seed=0, dt_s=60.0), days=1, dispatch_dt_s=60.0,
                       market=True, start=dt.date(2014, 1, 1))
     plant.n_steps = N_STEPS    # as run() sets it before declaring
     plant.declare()
-
-    def plant_state(p=plant):
-        with p.cond:
-            return copy.deepcopy({a: getattr(p, a) for a in ("valve_cmds", "clearings", "setpoints", "alive",
-                                                             "assigned", "stats", "valve_count", "aggregator_alive",
-                                                             "k")})
-    return plant, s, plant_state
+    attrs = ("valve_cmds", "clearings", "setpoints", "alive", "assigned", "stats", "valve_count", "aggregator_alive",
+             "k")
+    return plant, s, fz.locked_copy(plant.cond, lambda: {a: getattr(plant, a) for a in attrs})
 
 
-ROWS, SEEN, _report, node, test_every_subscriber_drops_and_counts_malformed_samples = node_fuzz_tests(NODE, build_node)
+ROWS, SEEN, _report, node, test_every_subscriber_drops_and_counts_malformed_samples = fz.node_tests(NODE, build_node)
 
 
 @settings(FUZZ, max_examples=80)
 @given(data=st.data())
 def test_plant_join_queryable_drops_and_counts_malformed_queries(node, data):
     plant, s, state = node
-    on_join = s.queryables[K.join]
+    on_join = s.queryables[fz.K.join]
     payload = None if data.draw(st.integers(0, 9)) == 0 else data.draw(malformed("join"))[0]
     replies = []
-    q = SimpleNamespace(payload=None if payload is None else zenoh.ZBytes(payload), key_expr=K.join,
+    q = SimpleNamespace(payload=None if payload is None else zenoh.ZBytes(payload), key_expr=fz.K.join,
                         reply=lambda key, p, **kw: replies.append(decode(p, "join_reply")))
     before, counts, total = state(), dict(plant.malformed.counts), plant.malformed.total
     on_join(q)
-    assert_dropped_once(plant, "join", state, before, counts, total)
+    fz.assert_dropped_once(plant, "join", state, before, counts, total)
     assert len(replies) == 1 and replies[0]["buildings"] == [] and replies[0]["reason"]
     SEEN[("malformed samples", "plant/join", "")] += 1
 
@@ -75,10 +60,10 @@ def test_valid_samples_are_still_taken(node):
     total = plant.malformed.total
     setpoint = {"v": VERSION, "kind": "setpoint", "t": 0.0, "k": 0, "day": 0, "quarter": 0, "market": True,
                 "setpoint_kw": 500.0, "price_eur_mwh": 40.0, "lambda_eur_mwh": 20.0}
-    ps.subs[K.valves][0](zsample(encode("valve", 0.0, k=0, id=3, open=True, mode="thermostat"), K.valve(3)))
-    ps.subs[K.clearing][0](zsample(pack(valid_clearing()), K.clearing))
-    ps.subs[K.setpoint][0](zsample(pack(setpoint), K.setpoint))
-    ps.subs["alive:" + K.alive_tcls][0](zsample(None, K.alive_tcl(3)))
+    ps.subs[fz.K.valves][0](fz.zsample(encode("valve", 0.0, k=0, id=3, open=True, mode="thermostat"), fz.K.valve(3)))
+    ps.subs[fz.K.clearing][0](fz.zsample(pack(fz.valid_clearing()), fz.K.clearing))
+    ps.subs[fz.K.setpoint][0](fz.zsample(pack(setpoint), fz.K.setpoint))
+    ps.subs["alive:" + fz.K.alive_tcls][0](fz.zsample(None, fz.K.alive_tcl(3)))
     assert plant.valve_cmds[0] == {3: (True, "thermostat")} and 0 in plant.clearings and 0 in plant.setpoints
     assert plant.alive == {3}
     assert plant.malformed.total == total
