@@ -32,6 +32,7 @@ import numpy as np
 
 from dhn.bus.session import free_tcp_port, wait_listening
 from dhn.launch.swarm import child_env
+from dhn.launch.swarm_processes import terminate_all
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -179,14 +180,7 @@ def main() -> int:
                                + (logs / "dhn.aggregator.log").read_text()[-2000:])
         wall = time.monotonic() - t_wall
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in procs:
-            try:
-                p.wait(15)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        terminate_all(procs, 15)
         hosts.down()
     from dhn.records import AGGREGATOR_RESULT, PLANT_RESULT, read_record
     rec = read_record(logs / "plant.npz", PLANT_RESULT)

@@ -32,6 +32,8 @@ import time
 import uuid
 from pathlib import Path
 
+from dhn.bus.session import wait_listening
+
 REPO = Path(__file__).resolve().parents[1]
 CLK = os.sysconf("SC_CLK_TCK")
 
@@ -43,14 +45,8 @@ def _free_port() -> int:
 
 
 def _wait_port(port: int, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=1):
-                return
-        except OSError:
-            time.sleep(0.2)
-    raise SystemExit(f"bench_web: nothing listens on 127.0.0.1:{port} after {timeout_s:.0f} s")
+    if not wait_listening(f"tcp/127.0.0.1:{port}", timeout_s):
+        raise SystemExit(f"bench_web: nothing listens on 127.0.0.1:{port} after {timeout_s:.0f} s")
 
 
 def _cpu_s(pid: int) -> float | None:

@@ -98,6 +98,20 @@ def port_in_use(endpoint: str) -> bool:
     return False
 
 
+def terminate_all(procs, timeout_s: float) -> None:
+    """SIGTERM every process still running (in the order given), wait up to timeout_s for each, then SIGKILL
+    the ones left."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
 def child_env() -> dict:
     env = os.environ.copy()
     env.setdefault("ZENOH_RUNTIME", SINGLE_THREAD_RUNTIME)

@@ -11,6 +11,7 @@ import os
 import socket
 import sys
 import time
+from collections.abc import Callable
 
 from dhn.errors import DhnError
 
@@ -144,11 +145,14 @@ def endpoint_host_port(endpoint: str) -> tuple[str, int]:
     return host.strip("[]"), int(port.split("#")[0])
 
 
-def wait_listening(endpoint: str, timeout_s: float = 10.0) -> bool:
-    """True once something accepts TCP connections at `endpoint`."""
+def wait_listening(endpoint: str, timeout_s: float = 10.0, alive: Callable[[], bool] | None = None) -> bool:
+    """True once something accepts TCP connections at `endpoint`; False after timeout_s, or as soon as
+    `alive()` (is the process meant to listen still running?) says False."""
     host, port = endpoint_host_port(endpoint)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
+        if alive is not None and not alive():
+            return False
         try:
             with socket.create_connection((host, port), timeout=0.5):
                 return True

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from dhn.bus.session import free_tcp_port, wait_listening
+from dhn.launch.swarm_processes import terminate_all
 from tests.paths import REPO
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("test_swarm")]
@@ -86,15 +87,7 @@ def _wait_gone(marker: str, timeout_s: float = 15.0) -> list[int]:
 
 def stop_processes(*procs: subprocess.Popen, grace_s: float = 15.0) -> None:
     """SIGTERM every process still running, wait up to grace_s for each, SIGKILL what is left."""
-    for q in procs:
-        if q.poll() is None:
-            q.terminate()
-    for q in procs:
-        try:
-            q.wait(grace_s)
-        except subprocess.TimeoutExpired:
-            q.kill()
-            q.wait()
+    terminate_all(procs, grace_s)
 
 
 def _swarm_cmd(out: Path, prefix: str, *args: str) -> list[str]:

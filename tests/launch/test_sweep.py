@@ -19,6 +19,7 @@ import pytest
 from dhn.aggregator.choices import CONTROLLER_NAMES
 from dhn.engine.stats import mean_std_ci95
 from dhn.launch import cli
+from dhn.launch.swarm_processes import terminate_all
 from dhn.launch.sweep import CELL_TASK_NAME, load_spec, run_sweep, start_ray, validate
 from tests.paths import REAL_DATA
 
@@ -431,13 +432,7 @@ def test_two_node_cluster_in_network_namespaces(reference, tmp_path):
                  for c in ref_spec.cells]
         assert set(nodes) == {ip_head, ip_work}, nodes
     finally:
-        for p in reversed(procs):               # `ray start --block` stops its node's processes on SIGTERM
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(60)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        terminate_all(list(reversed(procs)), 60)   # `ray start --block` stops its node's processes on SIGTERM
         for ns in (ns_head, ns_work):
             _kill_in_netns(ns)
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dhn.bus.session import wait_listening
 from tests.bus.test_access import _find_monitor_config
 from tests.paths import REPO
 
@@ -55,16 +56,11 @@ def _free_port() -> int:
 
 
 def _wait_port(port: int, timeout_s: float = 60.0, proc: subprocess.Popen | None = None) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"the dashboard exited with code {proc.returncode}")
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=1.0):
-                return
-        except OSError:
-            time.sleep(0.2)
-    raise AssertionError(f"nothing listens on 127.0.0.1:{port} after {timeout_s} s")
+    alive = None if proc is None else (lambda: proc.poll() is None)
+    if not wait_listening(f"tcp/127.0.0.1:{port}", timeout_s, alive=alive):
+        exited = proc is not None and proc.poll() is not None
+        raise AssertionError(f"the dashboard exited with code {proc.returncode}" if exited
+                             else f"nothing listens on 127.0.0.1:{port} after {timeout_s} s")
 
 
 def _get(url: str, method: str = "GET") -> tuple[int, bytes]:
