@@ -19,7 +19,8 @@ import numpy as np
 
 from dhn.records import SummaryFileError, read_summary
 
-ARMS = ("default", "rule", "fqi", "lmpc", "mpc", "bound")
+ARMS = ("default", "rule", "fqi", "lmpc", "mpc")
+"""The arms of a summary that does not list its own (older runs)."""
 
 
 class RunFolderError(Exception):
@@ -37,14 +38,17 @@ def arm_measures(run: Path) -> dict[str, dict]:
     base = arms["default"]["cost_eur"]
     strict_saving = arms["bound"]["saving_eur"]
     out = {}
-    for name in ARMS:
+    info = s.get("information") or {}
+    for name in [*(s.get("arms") or ARMS), "bound"]:
         a = arms.get(name)
         if a is None:
             continue
+        i = info.get(name) or {}
         out[name] = {"saving_pct": 100.0 * a["saving_eur"] / base,
                      "strict_share": a["saving_eur"] / strict_saving if strict_saving else float("nan"),
                      "matched_share": a.get("share"), "M": a.get("metric_M_mean"),
-                     "kh_per_building_day": a["kh_per_building_day"], "cost_eur": a["cost_eur"]}
+                     "kh_per_building_day": a["kh_per_building_day"], "cost_eur": a["cost_eur"],
+                     "information": f"{i['forecast']}, {i['states']}" if i else None}
     out["_run"] = {"seed": s["seed"], "heating": s.get("heating"), "band_c": s.get("band_c"),
                    "window": s.get("share_window_days"), "bound_solve_s": b.get("solve_s"),
                    "lp_solves": b.get("lp_solves"), "days_to_learn": s.get("days_to_learn"),
@@ -58,24 +62,28 @@ def _fmt(v, spec: str) -> str:
 
 def table(runs: list[Path]) -> str:
     ms = [(r, arm_measures(r)) for r in runs]
-    head = ("| arm | run | saving vs default | share of strict bound | share of bound at its comfort | M | "
-            "K h / building / day |\n| --- | --- | --- | --- | --- | --- | --- |")
+    head = ("| arm | run | information (forecast, states) | saving vs default | share of strict bound | "
+            "share of bound at its comfort | M | K h / building / day |\n"
+            "| --- | --- | --- | --- | --- | --- | --- | --- |")
     lines = [head]
-    for name in ARMS:
+    names = list(dict.fromkeys(n for _, m in ms for n in m if n != "_run"))
+    for name in names:
         vals = []
         for r, m in ms:
             if name not in m:
                 continue
             a = m[name]
             vals.append(a)
-            lines.append(f"| {name} | {r.name} (seed {m['_run']['seed']}) | {_fmt(a['saving_pct'], '.1f')} % | "
+            lines.append(f"| {name} | {r.name} (seed {m['_run']['seed']}) | {a['information'] or '-'} | "
+                         f"{_fmt(a['saving_pct'], '.1f')} % | "
                          f"{_fmt(a['strict_share'], '.1%')} | {_fmt(a['matched_share'], '.1%')} | "
                          f"{_fmt(a['M'], '.2f')} | {_fmt(a['kh_per_building_day'], '.3f')} |")
         if len(vals) > 1:
             def ms_(k, scale=1.0, spec=".1f", vals=vals):
                 v = np.array([np.nan if a[k] is None else a[k] * scale for a in vals], float)
                 return f"{v.mean():{spec}} +- {v.std(ddof=1):{spec}}"
-            lines.append(f"| **{name}** | mean +- sd of {len(vals)} | {ms_('saving_pct')} % | "
+            lines.append(f"| **{name}** | mean +- sd of {len(vals)} | {vals[0]['information'] or '-'} | "
+                         f"{ms_('saving_pct')} % | "
                          f"{ms_('strict_share', 100)} % | {ms_('matched_share', 100)} % | {ms_('M', 1, '.2f')} | "
                          f"{ms_('kh_per_building_day', 1, '.3f')} |")
     for r, m in ms:
