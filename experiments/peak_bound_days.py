@@ -1,5 +1,6 @@
-"""The peak bound (aggregator.bound.peak_bound_kw, via engine.yardsticks.peak_bound_days) of every day of a
-peak run, from the default controller's midnight states, written as JSON for `peak_runs.py summarize`.
+"""The peak bound (aggregator.bound.peak_day, via engine.yardsticks.peak_bound_days) of every day of a peak run,
+from the default controller's midnight states, written as JSON for `peak_runs.py summarize`: per day the value
+(the least peak found), its gap to the Lagrangian lower bound and the column-generation rounds.
 
     nice -n 10 python experiments/peak_bound_days.py --seed 0 --days 80 --out runs/peak/bound_s0.json
     python experiments/peak_bound_days.py --days 1 --buildings 4 --out /tmp/bound_s0.json     (smallest run)
@@ -26,6 +27,11 @@ REAL_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "belgium-2
 """The Belgian 2014 data beside the checkout (--data default)."""
 
 
+def _nulls(a: np.ndarray) -> list[float | None]:
+    """The array as a JSON list, nan as null."""
+    return [None if np.isnan(v) else float(v) for v in a]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=REAL_DATA, help=f"the run's data folder (default {REAL_DATA})")
@@ -46,19 +52,21 @@ def main(argv: list[str] | None = None) -> int:
     t_default = time.monotonic() - t0
     f = a.from_day
     tail_arm = dataclasses.replace(base, pipe_loss_kwh=np.asarray(base.pipe_loss_kwh)[f * QUARTERS_PER_DAY:])
-    tail, solve_s = peak_bound_days(make_plant(cfg, scenario, inputs, start_row), inputs,
-                                    start_row + f * QUARTERS_PER_DAY, a.days - f, np.stack(ctl.states)[f:],
-                                    cfg.band_c, tail_arm)
-    peaks = np.r_[np.full(f, np.nan), tail]
+    pb = peak_bound_days(make_plant(cfg, scenario, inputs, start_row), inputs,
+                         start_row + f * QUARTERS_PER_DAY, a.days - f, np.stack(ctl.states)[f:], cfg.band_c, tail_arm)
+    pad = np.full(f, np.nan)
+    peaks, gaps = np.r_[pad, pb.value_kw], np.r_[pad, pb.gap_kw]
     default_peak = np.asarray(base.chp_kw, float).reshape(a.days, QUARTERS_PER_DAY).max(axis=1)
     doc = {"schema": 1, "seed": a.seed, "start": a.start.isoformat(), "days": a.days,
-           "bound_peak_kw": [None if np.isnan(p) else float(p) for p in peaks],
+           "bound_peak_kw": _nulls(peaks), "bound_peak_gap_kw": _nulls(gaps),
+           "bound_rounds": [None] * f + pb.iterations.tolist(),
            "default_peak_kw": [float(p) for p in default_peak],
-           "solve_s": solve_s, "default_s": t_default}
+           "solve_s": pb.solve_s, "default_s": t_default}
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(doc))
     print(json.dumps({"out": str(a.out), "mean_bound_peak_kw": float(np.nanmean(peaks)),
-                      "mean_default_peak_kw": float(default_peak.mean()), "solve_s": round(solve_s, 1)}))
+                      "mean_default_peak_kw": float(default_peak.mean()),
+                      "max_gap_kw": float(np.nanmax(gaps)), "solve_s": round(pb.solve_s, 1)}))
     return 0
 
 

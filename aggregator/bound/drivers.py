@@ -23,11 +23,11 @@ mu give a lower envelope, exact at the grid's points; the envelope is also held 
 plans and their mixtures (`matched_cost_eur`). The same grid is the cost-versus-comfort frontier. A run
 (`arbitrage_bound`) solves the strict chain over every day and the grid over the share window only.
 
-Peak shaving (`peak_bound_kw`): a lower bound on the day's least largest 15-min CHP power, decomposed by duality
-over weights on the quarters (each building solves its own cost LP at those weights), raised by a few
-subgradient steps; each day starts from the default's midnight states (`MidnightStates`) and ends with at least
-the default's stored heat (`peak_bound_days`). `peak_bound_exact_kw` is the coupled LP itself, for small plants
-and the tests.
+Peak shaving (`peak_bound_days`): each day's least largest 15-min CHP power, every building on its own model,
+each day starting from the default's midnight states (`MidnightStates`) and ending with at least the default's
+stored heat, solved by column generation over the buildings' own LPs to a proven gap (peak.peak_day).
+`peak_bound_exact_kw` is the coupled LP itself, for small plants and the tests; `peak_bound_kw` is the Lagrangian
+lower bound of a few subgradient steps the yardstick used before (looser: the tests compare it).
 """
 from __future__ import annotations
 
@@ -48,6 +48,7 @@ from dhn.aggregator.bound.model import (
     quarter_models,
     stored_heat_weights,
 )
+from dhn.aggregator.bound.peak import PEAK_MAX_ITER, PEAK_TOL_KW, PeakBound, peak_day
 from dhn.aggregator.bound.solver import _DaySolver, _map, capped_day, solve_day
 from dhn.aggregator.controllers import DefaultController
 from dhn.clock import QUARTER_H, QUARTERS_PER_DAY
@@ -270,7 +271,7 @@ def peak_bound_exact_kw(bld, inputs, row0: int, x0: np.ndarray, band_c: tuple[fl
                         gains: GainSchedule | None = None) -> tuple[float, np.ndarray, np.ndarray]:
     """The least largest 15-min CHP power of the n_quarters from row0, from the states x0 (3, buildings),
     every building on its own model (module doc), exactly: one LP over all buildings (small plants; the
-    run's yardstick is the decomposed `peak_bound_kw`), min z + the strict price
+    run's yardstick is its column generation `peak.peak_day`), min z + the strict price
     x K h outside the band + a tiny energy price (no heat wasted under the peak), sum_b Q_b,t + L_t <= z
     <= P_max. `end_weights_min`: (weights (3, buildings), minimum stored heat (buildings,) J) at the end.
     Returns (peak kW, end states (3, buildings), building heat (quarters, buildings) kW); nan when infeasible.
@@ -332,7 +333,8 @@ def _project_simplex(v: np.ndarray) -> np.ndarray:
 def peak_bound_kw(days_lp: list[DayLp], band_c: tuple[float, float], loss_kw: np.ndarray,
                   end: list[tuple[np.ndarray, float] | None] | None = None, iterations: int = 6
                   ) -> tuple[float, np.ndarray]:
-    """A lower bound on the day's least largest 15-min CHP power, decomposed per building (module doc).
+    """A Lagrangian lower bound on the day's least largest 15-min CHP power from a few subgradient steps (not the
+    yardstick, which solves the day to a proven gap: `peak.peak_day`).
 
     By duality, for every weight vector pi over the quarters (pi >= 0, sum 1),
     sum_b min_Q pi.Q_b + pi.L <= min max_t (sum_b Q_b,t + L_t); with pi uniform this is the day's least
@@ -452,10 +454,13 @@ def _merge_window(res: BoundResult, win: BoundResult, mu: float, w: slice, sl: s
     res.cap_violations.update(win.cap_violations)
 
 
-def peak_bound_days(plant, inputs, start_row: int, days: int, midnight: np.ndarray, band_c,
-                    default_arm, iterations: int = 3, progress: bool = False) -> tuple[np.ndarray, float]:
-    """The peak bound of every day (`peak_bound_kw`) from the default's midnight states, each day ending with at
-    least the default's stored heat; returns (kW per day, solve s)."""
+def peak_bound_days(plant, inputs, start_row: int, days: int, midnight: np.ndarray, band_c, default_arm,
+                    tol_kw: float = PEAK_TOL_KW, max_iter: int = PEAK_MAX_ITER, progress: bool = False) -> PeakBound:
+    """The peak bound of every day (`peak.peak_day`, to a gap of `tol_kw` kW or after `max_iter` rounds) from the
+    default's midnight states (days + 1, 3, buildings), each day ending with at least the default's stored heat,
+    over the default arm's pipe losses. Per day: the value, the least peak found (the peak of the master's plan
+    mixture, a plan on the model; the yardstick reports it because arms are measured against peaks plans reach,
+    and it is within the gap of the optimum), the Lagrangian lower bound, the gap, the rounds and the solve time."""
     t0 = time.perf_counter()
     loss_kw = np.asarray(default_arm.pipe_loss_kwh, float) / QUARTER_H
     sc = plant.scenario
@@ -463,13 +468,14 @@ def peak_bound_days(plant, inputs, start_row: int, days: int, midnight: np.ndarr
     qms = [quarter_models(plant.b, i, inputs, start_row, nq, plant.dt_s, sc.chp.supply_temp_c, gains=plant.gains)
            for i in range(plant.b.n)]
     wts = [stored_heat_weights(plant.b, i) for i in range(plant.b.n)]
-    out = np.full(days, np.nan)
+    solvers = [_DaySolver() for _ in range(plant.b.n)]      # each building's bases carry to its next day
+    out = []
     bar = Progress(days, f"peak bound {plant.b.n} buildings x {days} days", enabled=progress)
     for d in range(days):
         t = d * QUARTERS_PER_DAY
         lps = [condense(qm, t, QUARTERS_PER_DAY, midnight[d, :, i]) for i, qm in enumerate(qms)]
         end = [(wts[i], float(wts[i] @ midnight[d + 1, :, i])) for i in range(plant.b.n)]
-        out[d], _ = peak_bound_kw(lps, band_c, loss_kw[t:t + QUARTERS_PER_DAY], end, iterations)
+        out.append(peak_day(lps, band_c, loss_kw[t:t + QUARTERS_PER_DAY], end, tol_kw, max_iter, solvers))
         bar.update(d + 1)
     bar.close()
-    return out, time.perf_counter() - t0
+    return PeakBound(out, time.perf_counter() - t0)

@@ -13,6 +13,7 @@ import logging
 import numpy as np
 
 from dhn.aggregator.bound import (
+    PEAK_TOL_KW,
     SHARE_WINDOW_DAYS,
     BoundResult,
     MidnightStates,
@@ -129,20 +130,25 @@ def _fill_arm_rows(cfg, arms: dict, daily: list[dict], lam: np.ndarray) -> None:
         for key, arm in (("rule_cost_eur", rule), ("lmpc_cost_eur", lmpc)):
             if arm is not None:
                 row[key] = float(np.sum(quarter_cost_eur(arm.chp_kw[sl], lam[sl])))
-        if rule is not None and cfg.objective == "peak":
-            row["rule_peak_kw"] = float(np.max(rule.chp_kw[sl]))
+        if cfg.objective == "peak":
+            row.setdefault("bound_peak_gap_kw", None)
+            if rule is not None:
+                row["rule_peak_kw"] = float(np.max(rule.chp_kw[sl]))
         if mpc is not None and cfg.objective == "peak":
             row["mpc_peak_kw"] = float(np.max(mpc.chp_kw[sl]))
 
 
 def _peak_yardsticks(cfg, plant, inputs, start_row: int, arms: dict, daily: list[dict], midnight: np.ndarray) -> dict:
-    """The peak bound of every day into the daily rows; the summary's bound_share and bound block."""
+    """The peak bound of every day (its value, the least peak found, and its gap to the Lagrangian lower bound)
+    into the daily rows; the summary's bound_share and bound block ("exact": every day within PEAK_TOL_KW)."""
     days = cfg.days
     w = share_window(days)
-    peaks, solve_s = peak_bound_days(plant, inputs, start_row, days, midnight, cfg.band_c, arms["default"],
-                                     progress=getattr(cfg, "progress", False))
+    pb = peak_bound_days(plant, inputs, start_row, days, midnight, cfg.band_c, arms["default"],
+                         progress=getattr(cfg, "progress", False))
+    peaks, gaps = pb.value_kw, pb.gap_kw
     for d, row in enumerate(daily):
         row["bound_peak_kw"] = float(peaks[d])
+        row["bound_peak_gap_kw"] = float(gaps[d])
     base = np.array([float(np.max(arms["default"].chp_kw[_day_quarters(d)])) for d in range(days)])
     share = {}
     for name, a in arms.items():
@@ -150,8 +156,10 @@ def _peak_yardsticks(cfg, plant, inputs, start_row: int, arms: dict, daily: list
         den = float((base - peaks)[w].sum())
         share[name] = float((base - pk)[w].sum()) / den if den > 1e-9 else None
     return {"bound_share": share,
-            "bound": {"objective": "peak", "solve_s": solve_s, "comfort_matched": False,
-                      "mean_peak_kw": float(np.nanmean(peaks[w]))}}
+            "bound": {"objective": "peak", "solve_s": pb.solve_s, "comfort_matched": False,
+                      "mean_peak_kw": float(np.nanmean(peaks[w])), "exact": bool(np.max(gaps) <= PEAK_TOL_KW),
+                      "max_gap_kw": float(np.max(gaps)), "cg_rounds": int(pb.iterations.sum()),
+                      "strict_building_days": int(sum(p.strict_buildings for p in pb.days))}}
 
 
 def _metric_m_means(table: dict, arms: dict, daily: list[dict], lam: np.ndarray, w: slice) -> None:
