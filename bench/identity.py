@@ -58,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("run_dir", type=Path)
     c = sub.add_parser("check", help="compare a run folder with stored digests")
     c.add_argument("run_dir", type=Path)
-    c.add_argument("digests", type=Path)
+    c.add_argument("digests", type=Path, help="a reference file (bench/results/reference_digests.json) or the "
+                   "output of `identity.py digest`")
     c.add_argument("--name", default=None, help="the entry of DIGESTS.json to compare with (default: the only one)")
     c.add_argument("--allow-new", action="store_true", help="results the reference did not record are allowed")
     a = ap.parse_args(argv)
@@ -66,9 +67,14 @@ def main(argv: list[str] | None = None) -> int:
     if a.cmd == "digest":
         print(json.dumps(got, indent=1, sort_keys=True))
         return 0
-    stored = json.loads(a.digests.read_text())["runs"]
-    name = a.name or next(iter(stored))
-    want = stored[name]["digests"]
+    doc = json.loads(a.digests.read_text())
+    if "runs" in doc:                       # a reference file: {"runs": {name: {"command", "digests"}}}
+        name = a.name or next(iter(doc["runs"]))
+        if name not in doc["runs"]:
+            raise SystemExit(f"identity: {a.digests}: no run {name!r} (has {', '.join(doc['runs'])})")
+        want = doc["runs"][name]["digests"]
+    else:                                   # the output of `identity.py digest` for one run folder
+        name, want = a.digests.name, doc
     new = sorted(k for k in got if k not in want)
     bad = sorted(k for k in set(want) | set(got) if want.get(k) != got.get(k) and not (a.allow_new and k in new))
     for k in new if a.allow_new else []:
