@@ -9,8 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from dhn.aggregator.choices import CONTROLLER_NAMES, DEFAULT_PEAK_POLICY
+from dhn.aggregator.choices import CONTROLLER_NAMES, DEFAULT_PEAK_POLICY, FQI_PAPER
 from dhn.aggregator.controllers import DefaultController, FqiArbitrage, FqiPeak, RandomController
+from dhn.aggregator.fqi_paper import make_fqi_paper
 from dhn.aggregator.learned_mpc import LearnedMpcController
 from dhn.aggregator.mpc import DEFAULT_BAND_C
 from dhn.aggregator.peak import FqiPeakQuarter
@@ -27,7 +28,8 @@ def make_controller(name: str, objective: str, scenario: Scenario, seed: int,
                     start_row: int | None = None, band_c: tuple[float, float] | None = None):
     """The controller `name` for `objective`; peak objective: `peak_policy` "daily" or "quarter" (None: the default).
     "lmpc" (the learned-model MPC) takes the run's `inputs`, `start_row` and comfort band `band_c` (None: the
-    default band); a name that is not a shipped one is a user's controller (aggregator.plugins)."""
+    default band); "fqi-paper" is the paper's configuration of the learner (aggregator.fqi_paper); a name
+    that is not a shipped one is a user's controller (aggregator.plugins)."""
     p_max = scenario.chp.max_thermal_kw
     peak_policy = peak_policy or DEFAULT_PEAK_POLICY
     if name == "lmpc":
@@ -40,6 +42,8 @@ def make_controller(name: str, objective: str, scenario: Scenario, seed: int,
         return RandomController(seed)
     if name == "rule":
         return RuleController(p_max, objective)
+    if name == FQI_PAPER:
+        return make_fqi_paper(objective, p_max, seed)
     if objective == "peak":
         return FqiPeakQuarter(p_max, seed) if peak_policy == "quarter" else FqiPeak(p_max, seed)
     return FqiArbitrage(p_max, seed)

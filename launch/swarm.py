@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dhn.aggregator.choices import FQI_CONTROLLERS
 from dhn.aggregator.controllers import QUARTERS_PER_DAY
 from dhn.aggregator.costs import thermal_price_eur_mwh
 from dhn.aggregator.plugins import check_resumable, uses_market
@@ -365,7 +366,7 @@ def swarm(cfg, opt: SwarmOptions, resume: bool = False) -> dict:
                           agent_processes=run.info["agent_processes"], swarm=_swarm_info(cfg, run), **more)
     extra = {"price_eur_mwh": np.asarray(inputs.price_eur_mwh[sl]), "lambda_eur_mwh": lam,
              "outdoor_c": np.asarray(inputs.outdoor_c[sl])}
-    write_run(cfg.out, summary, arms, main.tuples if cfg.controller == "fqi" else None, extra)
+    write_run(cfg.out, summary, arms, main.tuples if cfg.controller in FQI_CONTROLLERS else None, extra)
     return summary
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dhn.aggregator.choices import PEAK_POLICIES
+from dhn.aggregator.choices import FQI_CONTROLLERS, PEAK_POLICIES, peak_policy_of
 from dhn.aggregator.controllers import QUARTERS_PER_DAY
 from dhn.aggregator.costs import thermal_price_eur_mwh
 from dhn.aggregator.factory import make_controller  # noqa: F401 (dhn.engine.simulate.make_controller)
@@ -131,7 +131,7 @@ def simulate(cfg: RunConfig) -> dict:
                           agent_processes=0, **more)
     extra = {"price_eur_mwh": np.asarray(inputs.price_eur_mwh[sl]), "lambda_eur_mwh": lam,
              "outdoor_c": np.asarray(inputs.outdoor_c[sl])}
-    write_run(cfg.out, summary, arms, main.tuples if cfg.controller == "fqi" else None, extra)
+    write_run(cfg.out, summary, arms, main.tuples if cfg.controller in FQI_CONTROLLERS else None, extra)
     return summary
 
 
@@ -155,7 +155,8 @@ def run_summary(cfg: RunConfig, mode: str, scenario: Scenario, inputs, names: li
                                                           "steps_chp_saturated", "max_velocity_ratio",
                                                           "max_pump_head_kpa")} for name, a in arms.items()},
         "arms": names,
-        "peak_policy": getattr(cfg, "peak_policy", None) if cfg.objective == "peak" else None,
+        "peak_policy": peak_policy_of(cfg.controller, getattr(cfg, "peak_policy", None))
+        if cfg.objective == "peak" else None,
         "band_c": [float(cfg.band_c[0]), float(cfg.band_c[1])],
         "fit_log": main.fit_log,
         "information": information_table(resolve_world(cfg), names, bound="bound" in more),

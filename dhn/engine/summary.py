@@ -118,7 +118,7 @@ def _atomic_write(path: Path, data: bytes) -> None:
 
 
 def write_run(out: Path, summary: dict, arms: dict, tuples: dict | None, extra_npz: dict | None = None) -> None:
-    """Write summary.json, daily.csv, timeseries.npz and (fqi) tuples.npz into `out`."""
+    """Write summary.json, daily.csv, timeseries.npz and (a fitted-Q learner's run) tuples.npz into `out`."""
     out.mkdir(parents=True, exist_ok=True)
     summary = _clean(summary)
     buf = io.StringIO()

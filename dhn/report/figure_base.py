@@ -29,6 +29,7 @@ POLICY_CMAP = "YlOrRd"
 ARM_STYLE = {
     "default": dict(color="#444444", label="default (thermostats)"),
     "fqi": dict(color="#d62728", label="FQI (this work)"),
+    "fqi-paper": dict(color="#e377c2", label="FQI (the paper's configuration)"),
     "mpc": dict(color="#1f77b4", label="MPC (perfect foresight)"),
     "lmpc": dict(color="#ff7f0e", label="learned-model MPC"),
     "rule": dict(color="#8c564b", label="rule (cheapest quarters)"),

@@ -21,6 +21,7 @@ from typing import TextIO
 
 import numpy as np
 
+from dhn.aggregator.choices import FQI_CONTROLLERS
 from dhn.aggregator.peak import RUNNING_MAX_FEATURE
 from dhn.aggregator.policy_map import (
     ArbitragePolicyMap,
@@ -126,15 +127,15 @@ def draw_figures(run: RunData, snap: int, F, w: FigureWriter) -> None:
     """Every figure that applies to the run's arms, objective and files (`F`: dhn.report.figures)."""
     have_ts = any(run.series(x, "chp_kw") is not None for x in run.arms)
     # 1. tracking: an arm that was given setpoints (random first, then fqi)
-    track = [x for x in ("random", "fqi") if x in run.arms and run.has_setpoints(x)]
+    track = [x for x in ("random", *FQI_CONTROLLERS) if x in run.arms and run.has_setpoints(x)]
     track += [x for x in run.arms if x not in track and x not in ("default", "mpc") and run.has_setpoints(x)]
     if track:
         w.emit("tracking.png", lambda: F.tracking(run, track[0]))
     elif run.controller != "default":
         w.skip("tracking.png: no setpoint series in timeseries.npz")
     comparison = run.compared
-    power_arms = [x for x in ("default", "mpc", "fqi", "random") if x in run.arms] + \
-                 [x for x in run.arms if x not in ("default", "mpc", "fqi", "random")]
+    first = ("default", "mpc", *FQI_CONTROLLERS, "random")
+    power_arms = [x for x in first if x in run.arms] + [x for x in run.arms if x not in first]
     if run.objective == "arbitrage":
         if comparison and np.any(np.isfinite(run.daily["baseline_cost_eur"])):
             w.emit("arbitrage_overview.png", lambda: F.arbitrage_overview(run))
@@ -155,7 +156,7 @@ def draw_figures(run: RunData, snap: int, F, w: FigureWriter) -> None:
         w.emit("bound_frontier.png", lambda: F.frontier(run))
     if run.tuples is not None:
         w.emit("policy_map.png", policy_map_maker(run, snap, F))
-    elif run.controller == "fqi":
+    elif run.controller in FQI_CONTROLLERS:
         w.skip("policy_map.png: no tuples.npz")
 
 
