@@ -78,6 +78,15 @@ def restore(logic, state: tuple[str, bytes], transitions, model, where: str = "j
     return logic
 
 
+def restore_checkpoint(journal: Journal, logic, ck: Checkpoint, where: str):
+    """`logic` (freshly built for the run) as it was after checkpoint `ck` of `journal`: its light state, the
+    transitions and the policy recorded up to that step."""
+    ctl = logic.controller
+    names = ctl.tuples.feature_names if hasattr(ctl, "tuples") else None
+    return restore(logic, ck.state, journal.transitions(names, ck.step) if names is not None else None,
+                   journal.policy(ck.step), where=where)
+
+
 STATE_KIND = "aggregator-state"
 MESSAGES_KIND = "aggregator-messages"
 

@@ -7,6 +7,10 @@ into aggregator.logic.AggregatorLogic (end_quarter / end_day / begin_day / begin
 quarter boundaries, then dispatch), with the bids of the live agents assembled in building order.
 It waits for the bid of every live agent (liveliness tokens `<prefix>/alive/tcl/<id>`), but at
 most --bid-timeout seconds: a dead or silent agent is left out of the clearing and counted.
+
+The same readings twice (the plant sends them again after an outage) get the same messages again. Readings of
+an earlier quarter start (a plant restarted alone from its checkpoint) take the node back to its journal's
+state after the step before, the later records forgotten, so that every transition is recorded once.
 """
 from __future__ import annotations
 
@@ -27,9 +31,9 @@ from dhn.agents.tcl import valve_open
 from dhn.aggregator.concentrator import concentrate
 from dhn.aggregator.factory import make_controller
 from dhn.aggregator.fqi import FittedQIteration
-from dhn.aggregator.journal import Journal, JournalError, restore, snapshot
+from dhn.aggregator.journal import Journal, JournalError, restore_checkpoint, snapshot
 from dhn.aggregator.logic import AggregatorLogic
-from dhn.aggregator.plugins import check_resumable
+from dhn.aggregator.plugins import check_resumable, resumable
 from dhn.bus.keys import Keys
 from dhn.bus.messages import BusError, Malformed, decode, encode, safe_callback
 from dhn.bus.node_cli import add_run_args
@@ -43,12 +47,18 @@ from dhn.records import AGGREGATOR_RESULT, write_record
 from dhn.substation import SUBSTATION_MAX_FLOW_KG_S
 
 log = logging.getLogger("dhn.aggregator")
+LATE_KEPT = 32
+"""Dispatch steps back for which late bids are kept (a plant restarted from its checkpoint replays up to 15)."""
 
 
 class AggregatorNode:
     def __init__(self, session, keys: Keys, logic, n: int, bid_timeout_s: float = 5.0, plant_timeout_s: float = 900.0,
-                 journal=None, resumed=None, concentrators: int = 0):
+                 journal=None, resumed=None, concentrators: int = 0, rebuild=None):
         self.s = session
+        self.rebuild = rebuild          # () -> a fresh AggregatorLogic of the run (to go back to a journal state)
+        self._last: tuple[int, list[tuple[str, bytes]]] | None = None   # the last step handled and what it sent
+        self._rewind_k: int | None = None    # readings of this earlier step came in and are not handled yet
+        self._late: dict[int, dict[int, tuple[str, float, float]]] = {}   # bids of steps cleared already
         self.concentrators = concentrators   # > 0: clear on this many concentrators' curves (hierarchical)
         self.curves: dict[int, dict[str, dict]] = {}
         self.conc_alive: set[str] = set()
@@ -73,11 +83,13 @@ class AggregatorNode:
         self.k = 0
         self.started = False
         self.stats = {"clearings": 0, "missed_bids": 0, "steps_with_missing_bids": 0, "thermostat_bids": 0,
-                      "late_bids": 0, "resumes": 0, "messages_resent": 0, "steps_missed": 0}
+                      "late_bids": 0, "resumes": 0, "messages_resent": 0, "steps_missed": 0,
+                      "readings_repeated": 0, "rewinds": 0}
         if resumed is not None:
             self.started = True
             self.k = resumed.step + 1
             self.stats["resumes"] = 1
+            self._last = (resumed.step, [tuple(x) for x in resumed.messages])
         self._missing = 0               # bids (or curves' bids) missing from the last clearing
         self._same_day = False          # resumed after a gap within the journal's day: that day is open already
         self.pub_clearing = self.pub_setpoint = self.pub_status = None   # declared by declare()
@@ -149,7 +161,7 @@ class AggregatorNode:
             absent = sorted(c for c in self.conc_alive if c not in got)
             for old in [j for j in self.curves if j <= k]:
                 del self.curves[old]
-            self.k = k + 1
+            self._advance(k)
         names = sorted(got, key=_natural)
         curve = concentrate([BidCurve(tuple(got[c]["breaks"]), tuple(got[c]["levels"])) for c in names])
         missing = sum(got[c]["missing"] for c in names)
@@ -163,7 +175,20 @@ class AggregatorNode:
 
     # ------------------------------------------------------------------ callbacks
     def on_readings(self, sample) -> None:
-        self.readings_q.put(decode(sample.payload, "readings", n=self.n))   # n: this plant's
+        m = decode(sample.payload, "readings", n=self.n)   # n: this plant's
+        with self.cond:
+            if not m["final"] and m["k"] < self.k - 1:
+                # a plant gone back to a checkpoint: its agents' bids for these steps are not late (and a
+                # clearing still under way for the old step does not move the mark up again)
+                self.k = self._rewind_k = m["k"]
+                self.bids.setdefault(m["k"], {}).update(self._late.get(m["k"], {}))
+                self._late.clear()
+        self.readings_q.put(m)
+
+    def _advance(self, k: int) -> None:
+        """Step k is cleared: bids for it are late from now on (called under cond)."""
+        if self._rewind_k is None:
+            self.k = k + 1
 
     def on_bid(self, sample) -> None:
         m = decode(sample.payload, "bid", n=self.n)     # id < n
@@ -176,6 +201,10 @@ class AggregatorNode:
         with self.cond:
             if k < self.k:
                 self.stats["late_bids"] += 1
+                # kept a while: after a plant's restart its readings may reach this node after their bids
+                self._late.setdefault(k, {})[i] = entry
+                for old in [j for j in self._late if j < self.k - LATE_KEPT]:
+                    del self._late[old]
                 return
             self.bids.setdefault(k, {})[i] = entry
             if k == self.want_k and i in self.pending:
@@ -236,7 +265,7 @@ class AggregatorNode:
             got = {i: b for i, b in self.bids.pop(k, {}).items() if i not in no_agent}
             for old in [j for j in self.bids if j <= k]:
                 del self.bids[old]
-            self.k = k + 1
+            self._advance(k)
         self._missing = missing
         return got
 
@@ -300,7 +329,7 @@ class AggregatorNode:
             self.stats["clearings"] += 1
         else:
             with self.cond:
-                self.k = k + 1
+                self._advance(k)
         return True
 
     def _publish(self, out: list[tuple[str, bytes]]) -> None:
@@ -309,13 +338,19 @@ class AggregatorNode:
 
     def step(self, m: dict) -> bool:
         """One readings message: the logic's calls, the journal's record of them, then the messages."""
+        if self._last is not None and not m["final"] and m["k"] <= self._last[0]:
+            with self.cond:
+                self._rewind_k = None
+            if m["k"] == self._last[0]:
+                # the plant sent the same step again (it waits on a step this node, or the one before it
+                # restarted from the journal, finished): the same answer
+                self._publish(self._last[1])
+                self.stats["readings_repeated"] += 1
+                self.stats["messages_resent"] += len(self._last[1])
+                return True
+            self.resumed = None
+            self._rewind(m)
         ck = self.resumed
-        if ck is not None and m["k"] <= ck.step:
-            # the plant still waits on a step this aggregator finished before it died: send what it sent
-            if m["k"] == ck.step and not m["final"]:
-                self._publish([tuple(x) for x in ck.messages])
-                self.stats["messages_resent"] += len(ck.messages)
-            return True
         if ck is not None:
             self.resumed = None
             if m["k"] > ck.step + 1:
@@ -340,8 +375,29 @@ class AggregatorNode:
                 else None
             self.journal.commit_step(m["k"], m["day"], m["quarter"], self._is_quarter_end(m), snapshot(logic),
                                      self._out, new, policy)
+        self._last = (m["k"], list(self._out))
         self._publish(self._out)
         return go_on
+
+    def _rewind(self, m: dict) -> None:
+        """Readings of a step before the last one handled (a plant restarted from its quarter-end checkpoint):
+        go back to the journal's state after step k-1 and forget what it recorded later. Without a journal or
+        that state, go on from the current state (the transitions of the quarters replayed come twice)."""
+        to = m["k"] - 1
+        ck = self.journal.latest(to) if self.journal is not None and to >= 0 else None
+        if self.journal is None or self.rebuild is None or (to >= 0 and (ck is None or ck.step != to)):
+            log.error("aggregator: the plant went back to step %d; no journal state after step %d to go back to",
+                      m["k"], to)
+            return
+        self.journal.truncate_after(to)
+        logic = self.rebuild()
+        if ck is not None:
+            logic = restore_checkpoint(self.journal, logic, ck, f"{self.journal.path}: checkpoint of step {to}")
+        self.logic = logic
+        self.started, self._same_day = ck is not None, False
+        self.stats["rewinds"] += 1
+        log.warning("aggregator: the plant went back to step %d: back to the journal's state after step %d, "
+                    "%d later steps forgotten", m["k"], to, self._last[0] - to)
 
     def _is_quarter_end(self, m: dict) -> bool:
         """Step m is the last dispatch step of its quarter (the plant's next readings end the quarter)."""
@@ -413,11 +469,8 @@ def open_journal(a, logic):
     if ck is None:           # died before its first step: start afresh on the same journal
         return journal, logic, None
     check_resumable(a.controller)   # ControllerResumeError: a controller whose state the journal cannot hold
-    ctl = logic.controller
-    names = ctl.tuples.feature_names if hasattr(ctl, "tuples") else None
-    restored = restore(logic, ck.state, journal.transitions(names, ck.step) if names is not None else None,
-                       journal.policy(ck.step), where=f"{a.journal}: checkpoint of step {ck.step}")
-    n = len(restored.controller.tuples) if names is not None else 0
+    restored = restore_checkpoint(journal, logic, ck, f"{a.journal}: checkpoint of step {ck.step}")
+    n = len(restored.controller.tuples) if hasattr(restored.controller, "tuples") else 0
     log.warning("aggregator: resumed from %s at step %d (day %d, quarter %d): %d transitions, policy of day %s",
                 a.journal, ck.step, ck.day, ck.quarter, n,
                 getattr(restored.controller, "day", None) if getattr(restored.controller, "model", None) else None)
@@ -451,15 +504,19 @@ def run_node(a: argparse.Namespace) -> int:
     if loaded is None:
         return code
     inputs, scenario, start_row = loaded
-    controller = make_controller(a.controller, a.objective, scenario, a.seed, getattr(a, "peak_policy", None),
-                                 inputs=inputs, start_row=start_row, band_c=getattr(a, "band", None))
     n = scenario.n_buildings
     # the controller's forecasts from the run's world, as dhn simulate's (dhn.engine.simulate.simulate_arm)
     info = resolve_information(getattr(a, "world", None), getattr(a, "forecast", None),
                                getattr(a, "sensor_noise", None), getattr(a, "gains", None), getattr(a, "stock", None))
-    logic = AggregatorLogic(controller, inputs, start_row, scenario.chp, a.dispatch_dt,
-                            max_flow_kg_s=2.0 * SUBSTATION_MAX_FLOW_KG_S * n,   # = max_flow_target_kg_s(plant)
-                            forecasts=forecast_provider(info, inputs, a.seed))
+
+    def build() -> AggregatorLogic:
+        """A fresh logic of the run (what a journal state is restored into)."""
+        controller = make_controller(a.controller, a.objective, scenario, a.seed, getattr(a, "peak_policy", None),
+                                     inputs=inputs, start_row=start_row, band_c=getattr(a, "band", None))
+        return AggregatorLogic(controller, inputs, start_row, scenario.chp, a.dispatch_dt,
+                               max_flow_kg_s=2.0 * SUBSTATION_MAX_FLOW_KG_S * n,   # = max_flow_target_kg_s(plant)
+                               forecasts=forecast_provider(info, inputs, a.seed))
+    logic = build()
     journal, resumed = None, None
     if a.resume and a.journal is None:
         raise NodeOptionError("--resume needs --journal")
@@ -472,7 +529,7 @@ def run_node(a: argparse.Namespace) -> int:
     if session is None:
         return code
     node = AggregatorNode(session, Keys(a.prefix), logic, n, a.bid_timeout, a.plant_timeout, journal, resumed,
-                          a.concentrators)
+                          a.concentrators, rebuild=build if resumable(a.controller) else None)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: (node.stop.set(), node.readings_q.put(None)))
     code = 0

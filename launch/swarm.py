@@ -5,13 +5,15 @@ node (aggregator/node.py) and the agent processes (agents/node.py: one OS proces
 agents per process), waits for the run on the simulated clock to finish, collects the plant's and
 the aggregator's records and writes the same run folder as `dhn simulate` (dhn/engine/summary.py)
 with "mode": "swarm". Every process it started is stopped on the way out, also on errors and
-Ctrl-C (and each child has PR_SET_PDEATHSIG, so none survives a killed launcher).
+Ctrl-C (and each child has PR_SET_PDEATHSIG, so none survives a killed launcher). A plant, aggregator or
+router that dies meanwhile is restarted alone, the rest of the swarm staying up (swarm_supervise.py).
 
 For `--controller fqi` the yardstick arms (default, mpc) are simulated in-process with
 engine.inprocess.run_arm, as `dhn simulate` does; the fqi arm runs distributed.
 
 The parts: swarm_options.py (SwarmOptions, SwarmError), swarm_processes.py (the process set),
-swarm_zenoh.py (each process's zenoh config), swarm_records.py (run.json, journal, checkpoints, resume).
+swarm_zenoh.py (each process's zenoh config), swarm_records.py (run.json, journal, checkpoints, resume),
+swarm_supervise.py (the watch over the running nodes).
 """
 from __future__ import annotations
 
@@ -20,7 +22,6 @@ import logging
 import math
 import shutil
 import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -54,6 +55,7 @@ from dhn.launch.swarm_records import (
     read_results,
     save_run,
 )
+from dhn.launch.swarm_supervise import supervise
 from dhn.launch.swarm_zenoh import (
     ZENOH_ROLES,
     ZenohConfigs,
@@ -195,37 +197,6 @@ def _start_agents(lc: _Launch, n_proc: int, info: dict) -> None:
                      + (["--zenoh-config", zc.agents[j]] if zc.agents[j] else []))
 
 
-def _supervise(lc: _Launch, agg_argv: list[str], info: dict, stop: StopRequest, t_start: float) -> None:
-    """Poll the processes until the plant and the aggregator finished; restart a dead aggregator from its
-    journal (at most --aggregator-restarts times); SwarmError on any other failure or the --timeout."""
-    opt, ps = lc.opt, lc.ps
-    procs: dict[str, subprocess.Popen] = {name: p for name, p, _ in ps.procs}
-    info["aggregator_restarts"] = 0
-    while True:
-        stop.check()
-        rc_plant, rc_agg = procs["plant"].poll(), procs["aggregator"].poll()
-        if rc_agg not in (None, 0) and rc_plant is None and info["aggregator_restarts"] < opt.aggregator_restarts:
-            # the aggregator died (crash, kill -9): a new one continues from its journal
-            info["aggregator_restarts"] += 1
-            print(f"dhn swarm: the aggregator exited with code {rc_agg}; restarting it from its journal "
-                  f"({info['aggregator_restarts']}/{opt.aggregator_restarts})", file=sys.stderr, flush=True)
-            procs["aggregator"] = ps.spawn("aggregator", agg_argv + ["--resume"], append=True,
-                                           env=lc.zc.env("aggregator"))
-            continue
-        for name in ("router", "plant", "aggregator"):
-            if name in procs:
-                rc = procs[name].poll()
-                if rc not in (None, 0):
-                    raise SwarmError(f"the {name} node exited with code {rc}:\n{ps.log_tail(name)}")
-        if "router" in procs and procs["router"].poll() == 0:
-            raise SwarmError("the zenoh router stopped during the run")
-        if rc_plant == 0 and rc_agg == 0:
-            break
-        if opt.timeout_s is not None and time.monotonic() - t_start > opt.timeout_s:
-            raise SwarmError(f"the swarm run did not finish within {opt.timeout_s:.0f} s")
-        time.sleep(0.05)
-
-
 def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = False) -> DistributedRun:
     """Run the swarm arm (or continue it from its folder's records): the plant's and the aggregator's records
     and the run's info."""
@@ -256,7 +227,7 @@ def run_distributed(cfg, opt: SwarmOptions, n_buildings: int, resume: bool = Fal
             _start_router(lc)
         agg_argv = _start_nodes(lc, resume, info)
         _start_agents(lc, n_proc, info)
-        _supervise(lc, agg_argv, info, stop, t_start)
+        supervise(ps, opt, agg_argv, lambda name: {} if name == "router" else zc.env(name), info, stop, t_start)
         info["run_wall_s"] = time.monotonic() - t_start
         plant_rec, agg_rec = read_results(workdir)
         agent_rcs = [p.poll() for name, p, _ in ps.procs if name.startswith("agents")]

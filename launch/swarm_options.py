@@ -30,6 +30,8 @@ class SwarmOptions:
     timeout_s: float | None = None        # whole run, wall seconds
     aggregator_restarts: int = 5          # a dead aggregator is restarted from its journal this often
     aggregator_grace_s: float = 120.0     # the plant holds the clock this long for it
+    plant_restarts: int = 5               # a dead plant is restarted from its checkpoint this often
+    router_restarts: int = 5              # a dead router (started by the launcher) is restarted this often
     concentrators: int = 0                # > 0: this many concentrator nodes between the agents and the aggregator
     keep_logs: bool = False
     verbose: bool = False

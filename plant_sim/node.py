@@ -87,6 +87,7 @@ class PlantNode(PlantBus):
         self._readings_k: bytes | None = None           # the readings message of the current step (re-sent)
         self.checkpoints = None                          # plant_sim.checkpoint.PlantCheckpoints, one per quarter
         self.resume_state: dict | None = None            # a checkpoint to continue from
+        self.before_readings = False      # resumed, no readings sent yet: what comes is the dead node's (ignored)
         self.progress = progress
         self.n = plant.b.n
         self.malformed = Malformed("plant")
@@ -272,6 +273,7 @@ class PlantNode(PlantBus):
         q_start, wall_before = 0, 0.0
         if self.resume_state is not None:
             q_start, wall_before = self._restore(self.resume_state)
+            self.before_readings = True
             log.warning("plant: resumed from %s at step %d (quarter %d)", self.checkpoints.path, self.k, q_start)
         p, rec = self.plant, self.rec
         self._pending_quarter_end = self.quarter_end
@@ -297,6 +299,7 @@ class PlantNode(PlantBus):
             timing["prev"] = now
             with self.cond:   # an aggregator that comes up during step k joins at k+1
                 self.agg_at_publish = self.aggregator_alive
+                self.before_readings = False
             self._readings_k = self.readings_msg(self._pending_quarter_end, False)
             self.pub_readings.put(self._readings_k)
             self._pending_quarter_end = None

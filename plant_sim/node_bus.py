@@ -117,7 +117,7 @@ class PlantBus:
                 if m["mode"] == "market" and awarded[i] and bool(valves[i]) != m["open"]:
                     self.stats["valve_mismatch"] += 1
                 return
-            if k < self.k:
+            if k < self.k or self.before_readings:
                 return
             self.valve_cmds.setdefault(k, {})[i] = (m["open"], m["mode"])
             self._wake()
@@ -127,7 +127,9 @@ class PlantBus:
         if m["k"] > getattr(self, "n_steps", MAX_STEP):
             raise BusError(f"clearing: step {m['k']} is after the run's last step")
         with self.cond:
-            if m["k"] >= self.k:
+            # clearing k answers readings k, so it comes while the node is on step k; any other step's (one a
+            # restarted node never sent, or sent again before the restart) is stale
+            if m["k"] == self.k and not self.before_readings:
                 self.clearings[m["k"]] = m
                 self._t_clearing = time.perf_counter()
                 self._wake()
@@ -181,8 +183,9 @@ class PlantBus:
         if m["k"] > getattr(self, "n_steps", MAX_STEP):
             raise BusError(f"setpoint: step {m['k']} is after the run's last step")
         with self.cond:
-            self.setpoints[m["k"]] = m
-            self._wake()
+            if m["k"] == self.k and not self.before_readings:    # as a clearing: only the current step's
+                self.setpoints[m["k"]] = m
+                self._wake()
 
     def on_alive_tcl(self, sample) -> None:
         i = self.keys.building_of(sample.key_expr, self.n)   # BusError for a building that does not exist
