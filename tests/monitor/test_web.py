@@ -173,7 +173,9 @@ def test_live_dashboard_matches_monitor_once_and_marks_a_killed_agent(browser, t
         # same values: both decoded the same readings message, so the floats are identical, and the text is
         # that value rounded as the page formats it
         same, attempts = 0, []
-        while same < 3 and len(attempts) < 12:   # a fast, idle machine skips more ticks between snapshots
+        # an idle machine's --once tends to land on a quarter-hour's last step, which the page's 4 Hz ticks miss
+        # more often; a shifted start moves the next snapshot off that phase
+        while same < 3 and len(attempts) < 40:
             r = subprocess.run([sys.executable, "-m", "dhn", "monitor", *mon, "--once", "--json", "--timeout", "30"],
                                cwd=REPO, capture_output=True, text=True, timeout=120)
             assert r.returncode == 0, r.stderr[-2000:]
@@ -181,7 +183,8 @@ def test_live_dashboard_matches_monitor_once_and_marks_a_killed_agent(browser, t
             shown = page.evaluate("(t) => window.dhn.shown[t] || null", once["sim_time"])
             attempts.append((once["sim_time"], shown))
             if shown is None:
-                continue          # a tick skipped that step (a loaded machine): another snapshot
+                time.sleep(0.2 + 0.15 * (len(attempts) % 4))     # a tick skipped that step: another snapshot
+                continue
             same += 1
             assert shown["sim_time"][0] == once["sim_time"]
             assert shown["agents_alive"][0] == str(once["agents_alive"]) == "8"
