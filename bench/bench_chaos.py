@@ -44,7 +44,7 @@ from dhn.bus.messages import BusError, decode, encode
 from dhn.bus.security import parse_ids
 from dhn.bus.session import ZENOH_CONFIG_ENV, close_all, free_tcp_port, is_put, open_session
 from dhn.launch.swarm import child_env
-from dhn.launch.swarm_processes import ProcessSet, terminate_all
+from dhn.launch.swarm_processes import ProcessSet, proc_alive, proc_cmdline, processes_with, rss_kb, terminate_all
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data" / "belgium-2014"
@@ -108,30 +108,12 @@ def fault_schedule(seed: int, days: int, n_agents: int, kill_share: float = 0.05
 
 # ---------------------------------------------------------------------------------------------- processes
 def _cmdline(pid: int) -> list[bytes]:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return f.read().split(b"\0")
-    except OSError:
-        return []
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
+    return proc_cmdline(pid).split(b"\0")
 
 
 def run_pids(markers: list[bytes]) -> dict[int, list[bytes]]:
     """{pid: argv} of the live processes (not this one) whose command line holds one of `markers`."""
-    out = {}
-    for name in os.listdir("/proc"):
-        if name.isdigit() and int(name) != os.getpid():
-            argv = _cmdline(int(name))
-            if any(m in b"\0".join(argv) for m in markers) and _alive(int(name)):
-                out[int(name)] = argv
-    return out
+    return {pid: _cmdline(pid) for m in markers for pid in processes_with(m)}
 
 
 def hosted(argv: list[bytes]) -> list[int]:
@@ -139,16 +121,6 @@ def hosted(argv: list[bytes]) -> list[int]:
     if b"--want" not in argv:
         return []
     return parse_ids(argv[argv.index(b"--want") + 1].decode())
-
-
-def rss_kb(pid: int) -> int | None:
-    """VmRSS of /proc/PID/status, kB (None: the process is gone)."""
-    try:
-        status = Path(f"/proc/{pid}/status").read_text()
-    except OSError:
-        return None
-    got = [int(line.split()[1]) for line in status.splitlines() if line.startswith("VmRSS:")]
-    return got[0] if got else None
 
 
 class Swarm:
@@ -376,7 +348,7 @@ class Chaos:
         now = time.monotonic()
         for when, role, others in [c for c in self.checks if c[0] <= now]:
             self.checks.remove((when, role, others))
-            lost = sorted(p for p in others - self.killed - {self.swarm.launcher.pid} if not _alive(p))
+            lost = sorted(p for p in others - self.killed - {self.swarm.launcher.pid} if not proc_alive(p))
             self.ex.others_lost.setdefault(role, []).extend(lost)
 
 

@@ -98,6 +98,43 @@ def port_in_use(endpoint: str) -> bool:
     return False
 
 
+def proc_cmdline(pid: int) -> bytes:
+    """The NUL-separated command line of process `pid` (b"" once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read()
+    except OSError:
+        return b""
+
+
+def proc_alive(pid: int) -> bool:
+    """True while process `pid` exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def processes_with(marker: bytes) -> list[int]:
+    """Pids of the live processes (this one excluded) whose command line contains `marker` (a run id, a prefix)."""
+    me = os.getpid()
+    return [int(pid) for pid in os.listdir("/proc")
+            if pid.isdigit() and int(pid) != me and marker in proc_cmdline(int(pid)) and proc_alive(int(pid))]
+
+
+def rss_kb(pid: int) -> int | None:
+    """The resident set size of process `pid` (VmRSS of /proc/PID/status), kB; None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
 def terminate_all(procs, timeout_s: float) -> None:
     """SIGTERM every process still running (in the order given), wait up to timeout_s for each, then SIGKILL
     the ones left."""

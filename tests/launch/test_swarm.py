@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import datetime as dt
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -16,7 +15,7 @@ import numpy as np
 import pytest
 
 from dhn.bus.session import free_tcp_port, wait_listening
-from dhn.launch.swarm_processes import terminate_all
+from dhn.launch.swarm_processes import proc_cmdline, processes_with, rss_kb, terminate_all
 from tests.paths import REPO
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("test_swarm")]
@@ -32,40 +31,11 @@ def _marker() -> str:
 
 def _procs_with(marker: str) -> list[int]:
     """Pids of live processes whose command line contains `marker` (the test's own excluded)."""
-    m = marker.encode()
-    out = []
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit() or int(pid) == os.getpid():
-            continue
-        try:
-            with open(f"/proc/{pid}/cmdline", "rb") as f:
-                cmd = f.read()
-            with open(f"/proc/{pid}/stat") as f:
-                state = f.read().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if m in cmd and state != "Z":
-            out.append(int(pid))
-    return out
+    return processes_with(marker.encode())
 
 
-def _cmdline(pid: int) -> bytes:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return f.read()
-    except OSError:
-        return b""
-
-
-def _rss_kb(pid: int) -> int | None:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1])
-    except OSError:
-        return None
-    return None
+_cmdline = proc_cmdline
+_rss_kb = rss_kb
 
 
 def _libs(pid: int) -> set[str]:
